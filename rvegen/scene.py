@@ -1,0 +1,375 @@
+"""Scene files: what a user wants packed, and how.
+
+A scene is a TOML file (reference: ``docs/scene.md``). :func:`load_scene`
+reads and validates it; every error is a :class:`~rvegen.errors.SceneError`
+naming the entry (``population.0.radius``) and what was expected. Command-line
+overrides (``--set packing.trials=4``) are applied to the raw tables before
+validation, so they are checked exactly like the file.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rvegen import distributions
+from rvegen.distributions import SizeDistribution
+from rvegen.errors import SceneError
+
+__all__ = [
+    "Scene", "Container", "Population", "PackingSpec", "AnalysisSpec",
+    "load_scene", "parse_scene", "apply_overrides",
+]
+
+METHODS = ("drop",)
+ROLLING = ("exact", "step")
+_NOT_YET = {"mesh": "meshing", "report": "the report stage"}
+
+
+@dataclass(frozen=True)
+class Container:
+    """The box particles are packed into, ``[0, size]``."""
+
+    size: tuple[float, float, float]
+    periodic: tuple[bool, bool, bool]
+
+
+@dataclass(frozen=True)
+class Population:
+    """One kind of particle."""
+
+    name: str
+    shape: str
+    radius: SizeDistribution
+    number_fraction: float
+
+
+@dataclass(frozen=True)
+class PackingSpec:
+    """How the packing is made; see ``docs/scene.md`` for each entry."""
+
+    method: str
+    seed: int
+    trials: int = 1
+    rolling: str = "exact"
+    step_angle: float = 0.01
+    max_particles: int | None = None
+    stop_after_rejections: int | None = None
+
+
+@dataclass(frozen=True)
+class AnalysisSpec:
+    """Settings of the structure metrics (``metrics.json``)."""
+
+    contact_tolerance: float = 1e-6
+    core_margin: float | None = None
+    pdf_r_max: float | None = None
+    pdf_dr: float | None = None
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene."""
+
+    container: Container
+    populations: tuple[Population, ...]
+    packing: PackingSpec
+    analysis: AnalysisSpec = field(default_factory=AnalysisSpec)
+    raw: dict[str, Any] = field(default_factory=dict, compare=False)
+    source: Path | None = None
+
+    @property
+    def population_names(self) -> list[str]:
+        """Names of the populations, in scene order (the packing's ``phase``)."""
+        return [p.name for p in self.populations]
+
+
+class _Table:
+    """A TOML table with its dotted path; remembers which keys were read."""
+
+    def __init__(self, data: Any, path: str):
+        if not isinstance(data, dict):
+            raise SceneError(path, "a table", data)
+        self.data, self.path, self.used = data, path, set()
+
+    def entry(self, key: str) -> str:
+        return f"{self.path}.{key}" if self.path else key
+
+    def get(self, key: str, default: Any = None) -> Any:
+        self.used.add(key)
+        return self.data.get(key, default)
+
+    def has(self, key: str) -> bool:
+        return key in self.data
+
+    def number(self, key: str, default: Any = ..., *, positive: bool = False,
+               minimum: float | None = None) -> float:
+        value = self.get(key, default)
+        if value is None and default is None:
+            return None  # type: ignore[return-value]
+        if value is ...:
+            raise SceneError(self.entry(key), "a number (required)")
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise SceneError(self.entry(key), "a finite number", value)
+        if positive and value <= 0:
+            raise SceneError(self.entry(key), "a positive number", value)
+        if minimum is not None and value < minimum:
+            raise SceneError(self.entry(key), f"a number >= {minimum}", value)
+        return float(value)
+
+    def integer(self, key: str, default: Any = ..., *, minimum: int = 0) -> int:
+        value = self.get(key, default)
+        if value is None and default is None:
+            return None  # type: ignore[return-value]
+        if value is ...:
+            raise SceneError(self.entry(key), "an integer (required)")
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise SceneError(self.entry(key), f"an integer >= {minimum}", value)
+        return int(value)
+
+    def choice(self, key: str, options: tuple[str, ...], default: Any = ...) -> str:
+        value = self.get(key, default)
+        if value not in options:
+            want = " or ".join(repr(o) for o in options)
+            raise SceneError(self.entry(key), want + ("" if value is not ... else " (required)"),
+                             *(() if value is ... else (value,)))
+        return str(value)
+
+    def triple(self, key: str, kind: type, default: Any = ...) -> tuple:
+        value = self.get(key, default)
+        name = "booleans" if kind is bool else "numbers"
+        if value is ...:
+            raise SceneError(self.entry(key), f"a list of three {name} (required)")
+        ok = isinstance(value, list) and len(value) == 3 and all(
+            isinstance(v, bool) if kind is bool
+            else isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+            for v in value)
+        if not ok:
+            raise SceneError(self.entry(key), f"a list of three {name}", value)
+        return tuple(kind(v) for v in value)
+
+    def finish(self) -> None:
+        unknown = sorted(set(self.data) - self.used)
+        if unknown:
+            known = ", ".join(sorted(self.used))
+            where = f"[{self.path}]" if self.path else "the scene"
+            raise SceneError(self.entry(unknown[0]),
+                             f"a key known in {where} ({known}); this one is unknown")
+
+
+def _size_distribution(table: _Table, pop_path: str) -> SizeDistribution:
+    """Radius law from ``radius`` or ``diameter`` (a number or a distribution table)."""
+    if table.has("radius") and table.has("diameter"):
+        raise SceneError(f"{pop_path}.diameter", "either radius or diameter, not both")
+    key = "radius" if table.has("radius") else "diameter"
+    if not table.has(key):
+        raise SceneError(f"{pop_path}.radius", "a positive number or a distribution table")
+    factor = 1.0 if key == "radius" else 0.5
+    value = table.get(key)
+    if not isinstance(value, dict):
+        return distributions.fixed(factor * table.number(key, positive=True))
+    law = _Table(value, table.entry(key))
+    kind = law.choice("distribution", ("fixed", "normal", "lognormal"))
+    if kind == "fixed":
+        dist = distributions.fixed(factor * law.number("value", positive=True))
+        law.finish()
+        return dist
+    low = factor * law.number("min", 0.0, minimum=0.0)
+    high = law.number("max", None, positive=True)
+    high = math.inf if high is None else factor * high
+    if high <= low:
+        raise SceneError(law.entry("max"), f"a number greater than min ({low / factor})", high / factor)
+    if law.has("d50"):
+        d = [law.number(k, positive=True) for k in ("d10", "d50", "d90")]
+        if not d[0] < d[1] < d[2]:
+            raise SceneError(law.entry("d10"), "d10 < d50 < d90", d)
+        basis = law.choice("basis", ("number", "volume"), "number")
+        if basis == "volume" and kind == "normal":
+            raise SceneError(law.entry("basis"), "'number' for a normal law ('volume' needs lognormal)", basis)
+        loc, scale = distributions.fit_quantiles(kind, *(factor * v for v in d), basis=basis)
+        if kind == "lognormal":
+            dist = SizeDistribution("lognormal", loc, scale, low, high)
+        else:
+            dist = distributions.normal(loc, scale, low, high)
+    else:
+        mean = law.number("mean", positive=True)
+        sigma = law.number("sigma", positive=True)
+        maker = distributions.normal if kind == "normal" else distributions.lognormal
+        dist = maker(factor * mean, factor * sigma, low, high)
+    if dist.kind == "normal" and low <= 0 and dist.loc - 4 * dist.scale <= 0:
+        raise SceneError(law.entry("min"), "a positive lower bound: this normal law reaches zero size")
+    p_lo, p_hi = dist.cdf_bounds()
+    if p_hi - p_lo < 1e-9:
+        raise SceneError(law.entry("max"), "bounds [min, max] that hold some of the distribution")
+    law.finish()
+    return dist
+
+
+def _population(data: Any, index: int) -> tuple[Population, float | None]:
+    path = f"population.{index}"
+    table = _Table(data, path)
+    name = table.get("name", f"population {index}")
+    if not isinstance(name, str) or not name:
+        raise SceneError(table.entry("name"), "a non-empty string", name)
+    shape = table.choice("shape", ("sphere",), "sphere")
+    radius = _size_distribution(table, path)
+    fraction = table.number("number_fraction", None, positive=True)
+    table.finish()
+    return Population(name, shape, radius, 1.0), fraction
+
+
+def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
+    items = raw.get("population")
+    if not isinstance(items, list) or not items:
+        raise SceneError("population", "one or more [[population]] tables")
+    parsed = [_population(item, k) for k, item in enumerate(items)]
+    names = [p.name for p, _ in parsed]
+    for k, name in enumerate(names):
+        if name in names[:k]:
+            raise SceneError(f"population.{k}.name", "a name not used by another population", name)
+    fractions = [f for _, f in parsed]
+    if len(parsed) > 1 and any(f is None for f in fractions):
+        k = fractions.index(None)
+        raise SceneError(f"population.{k}.number_fraction",
+                         "a positive number for every population of a mixture")
+    weights = [1.0 if f is None else f for f in fractions]
+    total = sum(weights)
+    return tuple(Population(p.name, p.shape, p.radius, w / total)
+                 for (p, _), w in zip(parsed, weights))
+
+
+def _container(raw: dict[str, Any]) -> Container:
+    if "container" not in raw:
+        raise SceneError("container", "a [container] table with size = [x, y, z]")
+    table = _Table(raw["container"], "container")
+    size = table.triple("size", float)
+    for axis, value in zip("xyz", size):
+        if value <= 0:
+            raise SceneError("container.size", f"positive edge lengths ({axis} is {value})", list(size))
+    periodic = table.triple("periodic", bool, [True, True, False])
+    table.finish()
+    return Container(size, periodic)
+
+
+def _packing(raw: dict[str, Any]) -> PackingSpec:
+    table = _Table(raw.get("packing", {}), "packing")
+    method = table.choice("method", METHODS, "drop")
+    seed = table.integer("seed", 0)
+    trials = table.integer("trials", 1, minimum=1)
+    rolling = table.choice("rolling", ROLLING, "exact")
+    if table.has("step_angle") and rolling != "step":
+        raise SceneError("packing.step_angle", "no step_angle unless rolling = 'step'",
+                         table.get("step_angle"))
+    step = table.number("step_angle", 0.01, positive=True)
+    if step > 0.5:
+        raise SceneError("packing.step_angle", "an angle in radians of at most 0.5", step)
+    max_particles = table.integer("max_particles", None, minimum=1)
+    stop = table.integer("stop_after_rejections", None, minimum=1)
+    table.finish()
+    return PackingSpec(method, seed, trials, rolling, step, max_particles, stop)
+
+
+def _analysis(raw: dict[str, Any]) -> AnalysisSpec:
+    table = _Table(raw.get("analysis", {}), "analysis")
+    optional = {key: table.number(key, None, positive=True)
+                for key in ("core_margin", "pdf_r_max", "pdf_dr")}
+    spec = AnalysisSpec(table.number("contact_tolerance", 1e-6, positive=True), **optional)
+    table.finish()
+    return spec
+
+
+def _check_fits(container: Container, populations: tuple[Population, ...]) -> None:
+    r_max = max(p.radius.largest for p in populations)
+    for axis, (edge, periodic) in enumerate(zip(container.size, container.periodic)):
+        if axis < 2 and periodic and edge <= 4 * r_max:
+            raise SceneError("container.size",
+                             f"periodic edges longer than 4 x the largest radius ({4 * r_max:g})",
+                             list(container.size))
+        if edge <= 2 * r_max:
+            raise SceneError("container.size",
+                             f"edges longer than the largest diameter ({2 * r_max:g})",
+                             list(container.size))
+
+
+def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
+    """Validate the tables of a scene (as ``tomllib`` returns them)."""
+    for key in raw:
+        if key in _NOT_YET:
+            raise SceneError(key, f"no [{key}] table: {_NOT_YET[key]} is not part of this version")
+        if key not in ("container", "population", "packing", "analysis"):
+            raise SceneError(key, "one of the tables container, population, packing, analysis",
+                             "an unknown table")
+    container = _container(raw)
+    populations = _populations(raw)
+    packing = _packing(raw)
+    if packing.method == "drop":
+        if not (container.periodic[0] and container.periodic[1]) or container.periodic[2]:
+            raise SceneError("container.periodic",
+                             "[true, true, false] for method 'drop' (walls are not simulated)",
+                             list(container.periodic))
+    _check_fits(container, populations)
+    return Scene(container, populations, packing, _analysis(raw), copy.deepcopy(raw), source)
+
+
+def _parse_value(text: str) -> Any:
+    try:
+        return tomllib.loads(f"value = {text}")["value"]
+    except tomllib.TOMLDecodeError:
+        return text  # a bare word such as step or drop
+
+
+def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    """Apply ``TABLE.KEY=VALUE`` overrides (values in TOML syntax) to a copy of ``raw``.
+
+    ``population.0.count=9`` addresses the first population.
+    """
+    raw = copy.deepcopy(raw)
+    for item in overrides:
+        if "=" not in item:
+            raise SceneError(item, "an override of the form TABLE.KEY=VALUE")
+        path, text = item.split("=", 1)
+        parts = path.strip().split(".")
+        if len(parts) < 2 or not all(parts):
+            raise SceneError(path, "a dotted entry such as packing.trials")
+        node: Any = raw
+        for depth, part in enumerate(parts[:-1]):
+            where = ".".join(parts[: depth + 1])
+            if isinstance(node, list):
+                if not part.isdigit() or int(part) >= len(node):
+                    raise SceneError(where, f"an index below {len(node)}", part)
+                node = node[int(part)]
+            else:
+                node = node.setdefault(part, {})
+            if not isinstance(node, (dict, list)):
+                raise SceneError(where, "a table", node)
+        if isinstance(node, list):
+            raise SceneError(path, "an entry of a table, not a list element")
+        node[parts[-1]] = _parse_value(text.strip())
+    return raw
+
+
+def load_scene(path: str | os.PathLike, overrides: list[str] | None = None) -> Scene:
+    """Read, override and validate a scene file.
+
+    Examples
+    --------
+    >>> scene = load_scene("examples/powder_bed.toml", ["packing.trials=4"])
+    >>> scene.packing.trials
+    4
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SceneError(str(path), "a readable scene file", exc.strerror) from exc
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(str(path), f"valid TOML ({exc})") from exc
+    raw = apply_overrides(raw, overrides or [])
+    return parse_scene(raw, path)

@@ -1,0 +1,104 @@
+"""Closed-form and stepped events on the circular paths of a rolling sphere.
+
+A sphere rolling on one support moves on a vertical great circle about the
+support's centre (Zhou et al. 2009, Eqs. 1-6); on two supports, on the circle
+in which the two spheres of contact radii ``r + r_j`` and ``r + r_k`` meet
+(Eqs. 7-9). Both are written ``p(phi) = G + rho (cos(phi) a + sin(phi) b)`` with
+``a`` horizontal, so height is ``G_z + rho b_z sin(phi)`` and the lowest point
+is ``phi = -pi/2``. A path starts at ``phi0`` and runs in direction ``s`` for
+a travel angle ``psi`` in ``[0, psi_end]``; ``psi_end`` is where the sphere
+must let go of a support (the equator of a single support, or the height at
+which a two-support roll loses the pull of one support) or the lowest point.
+
+Contact with a third sphere ``m`` (contact radius ``R_m``) is the equation
+``|G - c_m + rho (cos a + sin b)|^2 = R_m^2``, i.e. ``A cos(phi) + B sin(phi) = C``:
+solved exactly here, or found by stepping ``psi`` in increments as the paper does.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+
+@nb.njit(cache=True)
+def travel(phi, phi0, s):
+    """Travel angle in ``[0, 2 pi)`` from ``phi0`` to ``phi`` in direction ``s``."""
+    return ((phi - phi0) * s) % TWO_PI
+
+
+@nb.njit(cache=True)
+def circle_point(circle, phi, out):
+    """Write the point of ``circle`` at angle ``phi`` to ``out``."""
+    c, s = math.cos(phi), math.sin(phi)
+    rho = circle[9]
+    for i in range(3):
+        out[i] = circle[i] + rho * (c * circle[3 + i] + s * circle[6 + i])
+
+
+@nb.njit(cache=True)
+def first_entry(A, B, C, phi0, s, psi_min, psi_max):
+    """First travel angle in ``(psi_min, psi_max]`` where ``A cos + B sin - C`` turns negative.
+
+    ``f(phi) = A cos(phi) + B sin(phi) - C`` is the squared distance to the
+    obstacle's centre minus the squared contact distance, so a root is a
+    contact when ``f`` decreases along the travel. Returns ``inf`` if none.
+    """
+    rho = math.hypot(A, B)
+    if rho <= 1e-300:
+        return math.inf
+    q = C / rho
+    if q > 1.0 or q < -1.0:
+        return math.inf
+    delta = math.atan2(B, A)
+    half = math.acos(q)
+    best = math.inf
+    for root in (delta + half, delta - half):
+        psi = travel(root, phi0, s)
+        slope = s * (B * math.cos(root) - A * math.sin(root))
+        if slope < 0.0 and psi_min < psi <= psi_max and psi < best:
+            best = psi
+    return best
+
+
+@nb.njit(cache=True)
+def height_crossing(circle, z_target, phi0, s, psi_min, psi_end):
+    """First travel angle in ``[psi_min, psi_end]`` at height ``z_target`` (or ``inf``)."""
+    amplitude = circle[9] * circle[8]
+    if amplitude <= 0.0:
+        return math.inf
+    q = (z_target - circle[2]) / amplitude
+    if q > 1.0 or q < -1.0:
+        return math.inf
+    base = math.asin(q)
+    best = math.inf
+    for root in (base, math.pi - base):
+        psi = travel(root, phi0, s)
+        if psi_min <= psi <= psi_end and psi < best:
+            best = psi
+    return best
+
+
+@nb.njit(cache=True)
+def obstacle_coefficients(circle, center):
+    """Coefficients ``A, B, C`` of the contact equation with an obstacle at ``center``.
+
+    The caller adds the squared contact distance to ``C``.
+    """
+    rho = circle[9]
+    wx = circle[0] - center[0]
+    wy = circle[1] - center[1]
+    wz = circle[2] - center[2]
+    A = 2.0 * rho * (wx * circle[3] + wy * circle[4] + wz * circle[5])
+    B = 2.0 * rho * (wx * circle[6] + wy * circle[7] + wz * circle[8])
+    C = -(wx * wx + wy * wy + wz * wz) - rho * rho
+    return A, B, C
+
+
+def make_circle() -> np.ndarray:
+    """Storage of a circle: centre (3), a (3), b (3), rho."""
+    return np.zeros(10)

@@ -1,0 +1,378 @@
+"""Numba kernel of drop-and-roll deposition (Zhou, Zhang & Chen 2009, section 2).
+
+One trial sphere falls vertically from above the bed until it meets the floor
+or a placed sphere, then rolls on one support, on two, and comes to rest on
+three (or the floor). Each leg is a free fall or a circular arc
+(:mod:`rvegen.sequential.circles`); what follows a contact is decided by
+:func:`rvegen.sequential.contacts.decide`. In exact mode every event (a new
+contact, the floor, the point where a support must be let go) is found in
+closed form; in step mode the arc is walked in increments of ``step`` radians
+and a contact is declared at the first increment that overlaps (Eqs. 4-9).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from rvegen.sequential.circles import (
+    circle_point, first_entry, height_crossing, obstacle_coefficients, travel,
+)
+from rvegen.sequential.contacts import (
+    APEX, CREST, FALL, MAX_CONTACTS, ROLL1, ROLL2, STABLE, decide, find_contacts, min_image,
+)
+from rvegen.sequential.grid import grid_insert, grid_layer, grid_query, grid_scan
+
+OK, FLOOR_REST, TOO_MANY_EVENTS, DEGENERATE = 0, 1, 2, 3
+_PSI_MIN = 1e-12
+
+
+@nb.njit(cache=True)
+def _fall(p, r, cen, rad, grid, buf, ids, n_contacts):
+    """Drop ``p`` vertically onto the highest sphere below it, or the floor.
+
+    Layers of cells are scanned from the top; the scan stops once no lower
+    layer can hold a higher contact. Spheres in ``ids[:n_contacts]`` (the
+    ones being left) are skipped. Returns the row hit, or -1 for the floor.
+    """
+    params, shape, head, nxt, ent, counters, stamp = grid
+    lo = np.array([p[0] - r, p[1] - r, 0.0])
+    hi = np.array([p[0] + r, p[1] + r, 0.0])
+    half = 0.5 * params[2]
+    counters[1] += 1
+    mark = counters[1]
+    best_z = r
+    best = -1
+    for layer in range(grid_layer(p[2] + r + half, params, shape), -1, -1):
+        count = grid_scan(lo, hi, layer, layer, 0, params, shape, head, nxt, ent, mark, stamp, buf)
+        for q in range(count):
+            k = buf[q]
+            skip = False
+            for c in range(n_contacts):
+                if ids[c] == k:
+                    skip = True
+            if skip:
+                continue
+            dx = min_image(cen[k, 0] - p[0], params[3])
+            dy = min_image(cen[k, 1] - p[1], params[4])
+            reach = r + rad[k]
+            d2 = dx * dx + dy * dy
+            if d2 >= reach * reach:
+                continue
+            z = cen[k, 2] + math.sqrt(reach * reach - d2)
+            if z <= p[2] + 1e-12 * reach and z > best_z:
+                best_z = z
+                best = k
+        if best_z >= layer * params[2] + half + r:
+            break
+    p[2] = best_z
+    return best
+
+
+@nb.njit(cache=True)
+def _arc_circle(p, support, az, circle):
+    """Vertical great circle over one support; returns ``(phi0, s, psi_end)``."""
+    dx, dy = p[0] - support[0], p[1] - support[1]
+    horizontal = math.hypot(dx, dy)
+    rho = math.sqrt(horizontal * horizontal + (p[2] - support[2]) ** 2)
+    if horizontal < 1e-12 * rho:
+        dx, dy, horizontal = math.cos(az), math.sin(az), 1.0
+    circle[0:3] = support
+    circle[3], circle[4], circle[5] = dx / horizontal, dy / horizontal, 0.0
+    circle[6], circle[7], circle[8] = 0.0, 0.0, 1.0
+    circle[9] = rho
+    phi0 = math.asin(min(1.0, max(-1.0, (p[2] - support[2]) / rho)))
+    return phi0, -1.0, max(phi0, 0.0)
+
+
+@nb.njit(cache=True)
+def _ring_circle(p, a, b, v, az, circle):
+    """Circle of centres touching two supports; returns ``(phi0, s, psi_end)``."""
+    e = b - a
+    e /= math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
+    t = (p[0] - a[0]) * e[0] + (p[1] - a[1]) * e[1] + (p[2] - a[2]) * e[2]
+    g = a + t * e
+    w = p - g
+    rho = math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
+    up = np.array([-e[2] * e[0], -e[2] * e[1], 1.0 - e[2] * e[2]])
+    beta = math.sqrt(up[0] ** 2 + up[1] ** 2 + up[2] ** 2)
+    if beta < 1e-9 or rho < 1e-300:
+        return 0.0, 0.0, -1.0
+    up /= beta
+    side = np.array([e[1] * up[2] - e[2] * up[1], e[2] * up[0] - e[0] * up[2],
+                     e[0] * up[1] - e[1] * up[0]])
+    circle[0:3] = g
+    circle[3:6] = side
+    circle[6:9] = up
+    circle[9] = rho
+    phi0 = math.atan2(w[0] * up[0] + w[1] * up[1] + w[2] * up[2],
+                      w[0] * side[0] + w[1] * side[1] + w[2] * side[2])
+    tangent = -math.sin(phi0) * side + math.cos(phi0) * up
+    along = v[0] * tangent[0] + v[1] * tangent[1] + v[2] * tangent[2]
+    if abs(along) > 1e-10:
+        s = 1.0 if along > 0 else -1.0
+    else:
+        s = 1.0 if math.cos(az) >= 0 else -1.0
+    return phi0, s, travel(-0.5 * math.pi, phi0, s)
+
+
+@nb.njit(cache=True)
+def _release_height(p, a, b):
+    """Height at which support ``a`` of a two-support roll stops carrying the sphere.
+
+    The force on ``a`` is proportional to ``n_a,z - c n_b,z`` with ``c = n_a . n_b``
+    constant on the circle, and so linear in the height; returns its root
+    (``-inf`` when the force does not fall to zero on the way down).
+    """
+    ra = math.sqrt((p[0] - a[0]) ** 2 + (p[1] - a[1]) ** 2 + (p[2] - a[2]) ** 2)
+    rb = math.sqrt((p[0] - b[0]) ** 2 + (p[1] - b[1]) ** 2 + (p[2] - b[2]) ** 2)
+    c = ((p[0] - a[0]) * (p[0] - b[0]) + (p[1] - a[1]) * (p[1] - b[1])
+         + (p[2] - a[2]) * (p[2] - b[2])) / (ra * rb)
+    slope = 1.0 / ra - c / rb
+    if slope <= 0.0:
+        return -math.inf
+    return (a[2] / ra - c * b[2] / rb) / slope
+
+
+@nb.njit(cache=True)
+def _path_obstacles(circle, p, r, cen, rad, grid, buf, skip_a, skip_b, ids, n_contacts):
+    """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2)``.
+
+    ``R`` is the contact distance; ``limit`` the squared distance below which
+    the stepped search declares a contact: ``R^2``, or for a sphere touching
+    (or overlapping) at the start, its present squared distance, so that only
+    a deeper overlap counts.
+    """
+    params, shape, head, nxt, ent, counters, stamp = grid
+    reach = circle[9] + r
+    lo = np.array([circle[0] - reach, circle[1] - reach, circle[2] - reach])
+    hi = np.array([circle[0] + reach, circle[1] + reach, circle[2] + reach])
+    count = grid_query(lo, hi, params, shape, head, nxt, ent, counters, stamp, buf)
+    obstacles = np.empty((2 * count + 16, 5))
+    n = 0
+    for q in range(count):
+        k = buf[q]
+        if k == skip_a or k == skip_b:
+            continue
+        touching = False
+        for c in range(n_contacts):
+            if ids[c] == k:
+                touching = True
+        contact = r + rad[k]
+        limit = circle[9] + contact
+        dz = cen[k, 2] - circle[2]
+        if abs(dz) > limit:
+            continue
+        dx0 = min_image(cen[k, 0] - circle[0], params[3])
+        dy0 = min_image(cen[k, 1] - circle[1], params[4])
+        for sx in (-1.0, 0.0, 1.0):
+            dx = dx0 + sx * params[3]
+            if abs(dx) > limit:
+                continue
+            for sy in (-1.0, 0.0, 1.0):
+                dy = dy0 + sy * params[4]
+                if abs(dy) > limit or dx * dx + dy * dy + dz * dz > limit * limit:
+                    continue
+                if n == obstacles.shape[0]:
+                    grown = np.empty((2 * n, 5))
+                    grown[:n] = obstacles
+                    obstacles = grown
+                row = obstacles[n]
+                row[0], row[1], row[2] = circle[0] + dx, circle[1] + dy, cen[k, 2]
+                row[3] = contact * contact
+                row[4] = row[3]
+                if touching:
+                    now = (p[0] - row[0]) ** 2 + (p[1] - row[1]) ** 2 + (p[2] - row[2]) ** 2
+                    row[4] = min(row[3], now) * (1.0 - 1e-12)
+                n += 1
+    return obstacles, n
+
+
+@nb.njit(cache=True)
+def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
+    """Travel angle of the first event in closed form; returns ``(psi, is_floor)``."""
+    psi = psi_end
+    floor = False
+    psi_floor = height_crossing(circle, r, phi0, s, 0.0, psi_end)
+    if psi_floor <= psi:
+        psi, floor = psi_floor, True
+    for z in stop_heights:
+        crossing = height_crossing(circle, z, phi0, s, _PSI_MIN, psi_end)
+        if crossing < psi:
+            psi, floor = crossing, False
+    for m in range(n_obs):
+        A, B, C = obstacle_coefficients(circle, obstacles[m, :3])
+        hit = first_entry(A, B, C + obstacles[m, 3], phi0, s, _PSI_MIN, psi)
+        if hit < psi:
+            psi, floor = hit, False
+    return psi, floor
+
+
+@nb.njit(cache=True)
+def _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights, step):
+    """First increment of ``step`` radians at which something happens (the paper's way)."""
+    point = np.empty(3)
+    psi = 0.0
+    while True:
+        psi += step
+        if psi >= psi_end:
+            psi = psi_end
+        circle_point(circle, phi0 + s * psi, point)
+        if point[2] <= r:
+            return psi, True
+        for z in stop_heights:
+            if point[2] <= z:
+                return psi, False
+        for m in range(n_obs):
+            d2 = ((point[0] - obstacles[m, 0]) ** 2 + (point[1] - obstacles[m, 1]) ** 2
+                  + (point[2] - obstacles[m, 2]) ** 2)
+            if d2 < obstacles[m, 4]:
+                return psi, False
+        if psi >= psi_end:
+            return psi, False
+
+
+@nb.njit(cache=True)
+def _polish(p, pos, reach, n):
+    """Two Gauss-Newton steps putting ``p`` back at the contact distances of its supports."""
+    for _ in range(2):
+        jac = np.empty((n, 3))
+        res = np.empty(n)
+        for k in range(n):
+            d = p - pos[k]
+            dist = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+            jac[k] = d / dist
+            res[k] = dist - reach[k]
+        gram = jac @ jac.T
+        if n == 1 or abs(np.linalg.det(gram)) > 1e-10:
+            p -= jac.T @ np.linalg.solve(gram, res)
+
+
+@nb.njit(cache=True)
+def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts):
+    """Drop one sphere of radius ``r`` at ``(x, y)``; its resting centre goes to ``out``.
+
+    ``step == 0`` rolls exactly, ``step > 0`` in increments of ``step``
+    radians. ``counts`` accumulates ``[events, apex perturbations]``.
+    Returns ``OK``, ``FLOOR_REST``, ``TOO_MANY_EVENTS`` or ``DEGENERATE``.
+    """
+    params = grid[0]
+    p = np.array([x, y, z_start])
+    ids = np.empty(MAX_CONTACTS, dtype=np.int64)
+    pos = np.empty((MAX_CONTACTS, 3))
+    reach = np.empty(MAX_CONTACTS)
+    v = np.empty(3)
+    circle = np.empty(10)
+    stops = np.empty(2)
+    n_contacts = 0
+    state = FALL
+    for event in range(max_events):
+        counts[0] += 1
+        if state == FALL:
+            _fall(p, r, cen, rad, grid, buf, ids, n_contacts)
+            if p[2] <= r:
+                p[2] = r
+                out[:] = p
+                return FLOOR_REST
+        n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
+        state, a, b = decide(p, pos, n_contacts, v)
+        if state == STABLE:
+            out[:] = p
+            return OK
+        if state == FALL:
+            continue
+        if state == APEX or state == CREST:
+            counts[1] += 1
+        if state == ROLL1 or state == APEX:
+            phi0, s, psi_end = _arc_circle(p, pos[a], az + 2.399963 * counts[1], circle)
+            n_stop = 0
+            skip_b = -1
+        elif state == ROLL2 or state == CREST:
+            phi0, s, psi_end = _ring_circle(p, pos[a], pos[b], v, az + 2.399963 * counts[1], circle)
+            if psi_end < 0.0:
+                return DEGENERATE
+            stops[0] = _release_height(p, pos[a], pos[b])
+            stops[1] = _release_height(p, pos[b], pos[a])
+            n_stop = 2
+            skip_b = ids[b]
+        else:
+            return DEGENERATE
+        obstacles, n_obs = _path_obstacles(circle, p, r, cen, rad, grid, buf, ids[a], skip_b,
+                                           ids, n_contacts)
+        if step > 0.0:
+            psi, floor = _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
+                                        stops[:n_stop], step)
+        else:
+            psi, floor = _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
+                                      stops[:n_stop])
+        circle_point(circle, phi0 + s * psi, p)
+        if floor:
+            p[2] = r
+        p[0] = p[0] % params[3]
+        p[1] = p[1] % params[4]
+        if floor:
+            out[:] = p
+            return FLOOR_REST
+        if step == 0.0:
+            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
+            if n_contacts <= 3:
+                _polish(p, pos, reach, n_contacts)
+        state = -2
+    out[:] = p
+    return TOO_MANY_EVENTS
+
+
+@nb.njit(cache=True)
+def deposit_batch(cen, rad, phase, state, grid, buf, radii, phases, drops, azimuths, settings):
+    """Deposit a batch of spheres, each the lowest of ``trials`` drops.
+
+    ``state = [placed, consecutive rejections, rejected, failed trials,
+    events, perturbations, floor rests]`` is updated in place; ``settings =
+    [z_max, step, max_events, eps, stop_after, max_particles, z_top]``.
+    Returns the number of batch entries consumed; stops early when the
+    rejection or particle limit is reached.
+    """
+    params, shape, head, nxt, ent, counters, stamp = grid
+    z_max, step = settings[0], settings[1]
+    max_events, eps = int(settings[2]), settings[3]
+    stop_after, max_particles = int(settings[4]), int(settings[5])
+    trials = drops.shape[1]
+    out = np.empty(3)
+    best = np.empty(3)
+    counts = np.zeros(2, dtype=np.int64)
+    for item in range(radii.shape[0]):
+        r = radii[item]
+        best_z = math.inf
+        best_floor = False
+        for t in range(trials):
+            z_start = max(settings[6], r) + r + 1e-9 * r
+            status = drop_trial(drops[item, t, 0] * params[3], drops[item, t, 1] * params[4],
+                                r, azimuths[item, t], z_start, cen, rad, grid, buf, step,
+                                max_events, eps * r, out, counts)
+            if status == OK or status == FLOOR_REST:
+                if out[2] < best_z:
+                    best_z = out[2]
+                    best[:] = out
+                    best_floor = status == FLOOR_REST
+            else:
+                state[3] += 1
+        if best_z > z_max:
+            state[1] += 1
+            state[2] += 1
+        else:
+            n = state[0]
+            cen[n] = best
+            rad[n] = r
+            phase[n] = phases[item]
+            grid_insert(n, best, r, params, shape, head, nxt, ent, counters)
+            state[0] += 1
+            state[1] = 0
+            state[6] += best_floor
+            settings[6] = max(settings[6], best[2] + r)
+        if state[1] >= stop_after or state[0] >= max_particles:
+            state[4], state[5] = state[4] + counts[0], state[5] + counts[1]
+            return item + 1
+    state[4], state[5] = state[4] + counts[0], state[5] + counts[1]
+    return radii.shape[0]
