@@ -28,6 +28,7 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+_CHUNK = 8192  # source centres per pair-distance query
 
 
 def neighbour_pairs(
@@ -55,66 +56,57 @@ def neighbour_pairs(
 
     Notes
     -----
-    Coordinates are shifted so that ``box[0]`` is the origin and wrapped into
-    the cell on periodic axes. When ``2 cutoff`` does not exceed any periodic
-    edge, a pair can meet through its minimum image only, and one periodic
-    ``cKDTree`` (``boxsize``) finds it; non-periodic axes get a box wide enough
-    that nothing wraps. Otherwise each periodic image of the cell is searched
-    in turn, so a pair appears once per image within reach and a sphere can
-    meet its own image (``first == second``).
+    When ``2 cutoff`` does not exceed any periodic edge, a pair can meet
+    through its minimum image only, and one periodic ``cKDTree`` finds it.
+    Otherwise each periodic image of the cell is searched in turn, so a pair
+    appears once per image within reach and a sphere can meet its own image
+    (``first == second``).
     """
-    center = np.asarray(center, dtype=np.float64).reshape(-1, 3)
     periodic = np.asarray(periodic, dtype=bool)
     size = box[1] - box[0]
-    coords = center - box[0]
-    wrapped = np.mod(coords, np.where(periodic, size, 1.0))
-    coords = np.where(periodic, np.where(wrapped >= size, 0.0, wrapped), coords)
-    if center.shape[0] == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
-    if np.all(2.0 * cutoff <= size[periodic]):
-        return _pairs_minimum_image(coords, size, periodic, cutoff)
-    return _pairs_by_images(coords, size, periodic, cutoff)
-
-
-def _pairs_minimum_image(
-    coords: FloatArray, size: FloatArray, periodic: NDArray[np.bool_], cutoff: float
-) -> tuple[IntArray, IntArray, FloatArray]:
-    coords = coords - np.where(periodic, 0.0, np.minimum(coords.min(axis=0), 0.0))
-    extent = coords.max(axis=0)
-    boxsize = np.where(periodic, size, 3.0 * (extent + cutoff) + 1.0)
-    pairs = cKDTree(coords, boxsize=boxsize).query_pairs(cutoff, output_type="ndarray")
-    first, second = pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64)
-    separation = coords[first] - coords[second]
-    edge = np.where(periodic, size, 1.0)
-    separation -= np.where(periodic, edge * np.round(separation / edge), 0.0)
-    return first, second, separation
-
-
-def _pairs_by_images(
-    coords: FloatArray, size: FloatArray, periodic: NDArray[np.bool_], cutoff: float
-) -> tuple[IntArray, IntArray, FloatArray]:
-    reach = [int(math.ceil(cutoff / size[a])) if periodic[a] else 0 for a in range(3)]
-    tree = cKDTree(coords)
+    coords, boxsize, shifts = _search_space(center, box, periodic, cutoff)
+    tree = cKDTree(coords, boxsize=boxsize)
     found = []
-    for shift in itertools.product(*(range(-m, m + 1) for m in reach)):
+    for shift in (s for s in shifts if s >= (0, 0, 0)):  # -shift is the same contact from j
         offset = np.array(shift) * size
         if shift == (0, 0, 0):
             pairs = tree.query_pairs(cutoff, output_type="ndarray")
             first, second = pairs[:, 0], pairs[:, 1]
-        elif shift > (0, 0, 0):  # the image at -shift is the same contact seen from j
-            other = cKDTree(coords + offset)
-            hits = tree.sparse_distance_matrix(other, cutoff, output_type="ndarray")
-            first, second = hits["i"], hits["j"]
         else:
-            continue
-        found.append((first, second, coords[first] - coords[second] - offset))
-    first = np.concatenate([f[0] for f in found]).astype(np.int64)
-    second = np.concatenate([f[1] for f in found]).astype(np.int64)
-    separation = np.concatenate([f[2] for f in found])
+            hits = tree.sparse_distance_matrix(cKDTree(coords + offset), cutoff,
+                                               output_type="ndarray")
+            first, second = hits["i"], hits["j"]
+        separation = coords[first] - coords[second] - offset
+        if boxsize is not None:  # minimum image
+            edge = np.where(periodic, size, 1.0)
+            separation -= np.where(periodic, edge * np.round(separation / edge), 0.0)
+        found.append((first.astype(np.int64), second.astype(np.int64), separation))
+    first, second, separation = (np.concatenate(part) for part in zip(*found, strict=True))
     swap = first > second
     first[swap], second[swap] = second[swap], first[swap]
     separation[swap] *= -1.0
     return first, second, separation
+
+
+def _search_space(
+    center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], cutoff: float
+) -> tuple[FloatArray, FloatArray | None, list[tuple[int, ...]]]:
+    """Cell coordinates, a periodic tree's ``boxsize`` (None: search images), image shifts.
+
+    Coordinates start at ``box[0]``, wrapped into ``[0, L)`` on periodic axes
+    and shifted to be non-negative on the others, which get a ``boxsize``
+    wide enough that nothing wraps.
+    """
+    size = box[1] - box[0]
+    coords = np.asarray(center, dtype=np.float64).reshape(-1, 3) - box[0]
+    wrapped = np.mod(coords, np.where(periodic, size, 1.0))
+    coords = np.where(periodic, np.where(wrapped >= size, 0.0, wrapped), coords)
+    coords -= np.where(periodic, 0.0, coords.min(axis=0, initial=0.0))
+    if np.all(2.0 * cutoff <= size[periodic]):
+        extent = coords.max(axis=0, initial=0.0)
+        return coords, np.where(periodic, size, 3.0 * (extent + cutoff) + 1.0), [(0, 0, 0)]
+    reach = [int(math.ceil(cutoff / size[a])) if periodic[a] else 0 for a in range(3)]
+    return coords, None, list(itertools.product(*(range(-m, m + 1) for m in reach)))
 
 
 def _require_spheres(packing: Packing, what: str) -> None:
@@ -192,20 +184,6 @@ def bulk_density(packing: Packing, margin: float) -> tuple[float, tuple[float, f
     return _volume_in_z_slab(packing, z0, z1) / slab_volume, (z0, z1)
 
 
-def _touching(packing: Packing, tolerance: float) -> tuple[IntArray, IntArray]:
-    if tolerance < 0:
-        raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
-    radius = packing.radius
-    if packing.n == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    cutoff = 2.0 * float(radius.max()) * (1.0 + tolerance)
-    first, second, separation = neighbour_pairs(
-        packing.center, packing.box, packing.periodic, cutoff)
-    gap = np.linalg.norm(separation, axis=1) - (radius[first] + radius[second])
-    keep = gap <= tolerance * np.minimum(radius[first], radius[second])
-    return first[keep], second[keep]
-
-
 def contacts(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     """Sphere pairs in contact, as rows ``(i, j)`` with ``i < j``.
 
@@ -220,7 +198,15 @@ def contacts(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     ``(i, i)`` for a sphere touching its own image.
     """
     _require_spheres(packing, "contacts")
-    first, second = _touching(packing, tolerance)
+    if tolerance < 0:
+        raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
+    radius = packing.radius
+    cutoff = 2.0 * float(radius.max(initial=0.0)) * (1.0 + tolerance)
+    first, second, separation = neighbour_pairs(
+        packing.center, packing.box, packing.periodic, cutoff)
+    gap = np.linalg.norm(separation, axis=1) - (radius[first] + radius[second])
+    touching = gap <= tolerance * np.minimum(radius[first], radius[second])
+    first, second = first[touching], second[touching]
     order = np.lexsort((second, first))
     return np.stack([first[order], second[order]], axis=1)
 
@@ -250,16 +236,58 @@ def _bins(r_max: float, dr: float) -> tuple[FloatArray, FloatArray]:
     return edges, 0.5 * (edges[1:] + edges[:-1])
 
 
-def _histogram(distance: FloatArray, edges: FloatArray) -> FloatArray:
-    index = np.floor(distance / (edges[1] - edges[0])).astype(np.int64)
-    index = index[index < edges.size - 1]
-    return np.bincount(index, minlength=edges.size - 1).astype(np.float64)
+def _reference_region(packing: Packing, r_max: float) -> tuple[NDArray[np.bool_], float]:
+    """Centres at least ``r_max`` from every non-periodic face, and that region's volume."""
+    lo, hi = packing.box[0] + r_max, packing.box[1] - r_max
+    inside = (packing.center >= lo) & (packing.center <= hi) | packing.periodic
+    extent = np.where(packing.periodic, packing.size, np.maximum(hi - lo, 0.0))
+    return np.all(inside, axis=1), float(np.prod(extent))
 
 
-def _centre_distances(packing: Packing, cutoff: float) -> tuple[IntArray, IntArray, FloatArray]:
-    first, second, separation = neighbour_pairs(
-        packing.center, packing.box, packing.periodic, cutoff)
-    return first, second, np.linalg.norm(separation, axis=1)
+def _shell_counts(
+    packing: Packing, edges: FloatArray, reference: NDArray[np.bool_]
+) -> tuple[FloatArray, IntArray]:
+    """Ordered pair counts ``[is_reference(i), phase(i), phase(j), bin]``, and the phases.
+
+    Sources are taken in chunks against a tree of all centres (one per
+    periodic image when the range needs images), so memory stays bounded.
+    """
+    phases, phase_index = np.unique(packing.phase, return_inverse=True)
+    n_phases, n_bins, dr = phases.size, edges.size - 1, edges[1] - edges[0]
+    coords, boxsize, shifts = _search_space(
+        packing.center, packing.box, packing.periodic, float(edges[-1]))
+    targets = [(s, cKDTree(coords + np.array(s) * packing.size, boxsize=boxsize)) for s in shifts]
+    source_key = (reference.astype(np.int64) * n_phases + phase_index) * n_phases
+    counts = np.zeros(2 * n_phases * n_phases * n_bins)
+    for start in range(0, packing.n, _CHUNK):
+        chunk = cKDTree(coords[start:start + _CHUNK], boxsize=boxsize)
+        for shift, tree in targets:
+            hits = chunk.sparse_distance_matrix(tree, float(edges[-1]), output_type="ndarray")
+            source, target = hits["i"] + start, hits["j"]
+            bins = np.floor(hits["v"] / dr).astype(np.int64)
+            keep = (bins < n_bins) & ((source != target) | (shift != (0, 0, 0)))
+            key = (source_key[source] + phase_index[target]) * n_bins + bins
+            counts += np.bincount(key[keep], minlength=counts.size)
+    return counts.reshape(2, n_phases, n_phases, n_bins), phases
+
+
+def _pair_distributions(
+    packing: Packing, r_max: float, dr: float
+) -> tuple[FloatArray, FloatArray, dict[tuple[int, int], FloatArray]]:
+    edges, centres = _bins(r_max, dr)
+    reference, region_volume = _reference_region(packing, float(edges[-1]))
+    counts, phases = _shell_counts(packing, edges, reference)
+    g_paper = 0.5 * counts.sum(axis=(0, 1, 2)) / (max(packing.n, 1) * centres * dr)
+    shell = 4.0 / 3.0 * np.pi * (edges[1:] ** 3 - edges[:-1] ** 3)
+    partial: dict[tuple[int, int], FloatArray] = {}
+    for a, b in itertools.combinations_with_replacement(range(phases.size), 2):
+        n_a = int(np.sum(reference & (packing.phase == phases[a])))
+        n_b = int(np.sum(reference & (packing.phase == phases[b])))
+        undefined = n_a == 0 or n_b == 0 or region_volume <= 0
+        partial[(int(phases[a]), int(phases[b]))] = (
+            np.full(centres.size, np.nan) if undefined
+            else counts[1, a, b] / (n_a * (n_b / region_volume) * shell))
+    return centres, g_paper, partial
 
 
 def pair_distribution_paper(
@@ -278,18 +306,8 @@ def pair_distribution_paper(
     (24 neighbours) outweighs the first. Uses centres only, so it applies to
     any particle kind; there is no correction for non-periodic walls.
     """
-    edges, centres = _bins(r_max, dr)
-    _, _, distance = _centre_distances(packing, float(edges[-1]))
-    counts = _histogram(distance, edges)
-    return centres, counts / (max(packing.n, 1) * centres * dr)
-
-
-def _reference_region(packing: Packing, r_max: float) -> tuple[NDArray[np.bool_], float]:
-    lo, hi = packing.box[0] + r_max, packing.box[1] - r_max
-    inside = (packing.center >= lo) & (packing.center <= hi)
-    inside |= packing.periodic
-    extent = np.where(packing.periodic, packing.size, np.maximum(hi - lo, 0.0))
-    return np.all(inside, axis=1), float(np.prod(extent))
+    centres, g_paper, _ = _pair_distributions(packing, r_max, dr)
+    return centres, g_paper
 
 
 def partial_pair_distribution(
@@ -297,38 +315,21 @@ def partial_pair_distribution(
 ) -> tuple[FloatArray, dict[tuple[int, int], FloatArray]]:
     """Normalised partial pair distributions ``g_ab(r)`` for phases ``a <= b``.
 
-    Returns the bin centres and ``{(a, b): g_ab}``; ``g_ab`` is NaN where no
+    Returns the bin centres and ``{(a, b): g_ab}``; ``g_ab`` is NaN when no
     reference particle (or no phase-``b`` centre) lies in the reference region.
 
     Notes
     -----
-    ``g_ab(r) = n_ab(r) / (N_a rho_b 4/3 pi ((r + dr)^3 - r^3))`` (Allen &
-    Tildesley, *Computer Simulation of Liquids*, Sec. 2.6): ``N_a`` reference
+    ``g_ab(r) = n_ab(r) / (N_a rho_b 4/3 pi ((r + dr)^3 - r^3))``, ``r`` the
+    bin's lower edge (Allen & Tildesley, *Computer Simulation of Liquids*,
+    Sec. 2.6): ``N_a`` reference
     particles of phase ``a`` are those whose centre lies at least ``r_max``
     from every non-periodic face, so their shells are complete; ``n_ab``
     counts the phase-``b`` neighbours of the references in each shell (self
     excluded); ``rho_b`` is the number density of phase-``b`` centres in that
     reference region. ``g_ab -> 1`` at large ``r`` for an ideal gas.
     """
-    edges, centres = _bins(r_max, dr)
-    is_reference, region_volume = _reference_region(packing, float(edges[-1]))
-    first, second, distance = _centre_distances(packing, float(edges[-1]))
-    source = np.concatenate([first, second])
-    target = np.concatenate([second, first])
-    distance = np.concatenate([distance, distance])
-    shell = 4.0 / 3.0 * np.pi * (edges[1:] ** 3 - edges[:-1] ** 3)
-    phase = packing.phase
-    phases = np.unique(phase).tolist()
-    partial: dict[tuple[int, int], FloatArray] = {}
-    for a, b in itertools.combinations_with_replacement(phases, 2):
-        n_reference = int(np.sum(is_reference & (phase == a)))
-        n_region_b = int(np.sum(is_reference & (phase == b)))
-        if n_reference == 0 or n_region_b == 0:
-            partial[(a, b)] = np.full(centres.size, np.nan)
-            continue
-        use = is_reference[source] & (phase[source] == a) & (phase[target] == b)
-        counts = _histogram(distance[use], edges)
-        partial[(a, b)] = counts / (n_reference * (n_region_b / region_volume) * shell)
+    centres, _, partial = _pair_distributions(packing, r_max, dr)
     return centres, partial
 
 
@@ -363,8 +364,7 @@ def _pdf_defaults(packing: Packing, r_max: float | None, dr: float | None) -> tu
 
 
 def _pair_distribution_json(packing: Packing, r_max: float, dr: float) -> dict[str, object]:
-    r, g_paper = pair_distribution_paper(packing, r_max, dr)
-    _, partial = partial_pair_distribution(packing, r_max, dr)
+    r, g_paper, partial = _pair_distributions(packing, r_max, dr)
     named = {f"{_population_name(packing, a)}-{_population_name(packing, b)}": _json_floats(g)
              for (a, b), g in partial.items()}
     return {"r": _json_floats(r), "g_paper": _json_floats(g_paper), "partial": named,

@@ -17,12 +17,23 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.special import ndtr, ndtri
 
 __all__ = ["SizeDistribution", "fixed", "normal", "lognormal", "fit_quantiles"]
 
 #: standard normal quantiles of the 10 %, 50 % and 90 % points
-_Z = np.array([ndtri(0.1), 0.0, ndtri(0.9)])
+_Z = np.array([-1.2815515655446004, 0.0, 1.2815515655446004])
+
+
+def ndtr(x):  # noqa: D103 - scipy loads only when a distribution is used
+    from scipy.special import ndtr as _ndtr
+
+    return _ndtr(x)
+
+
+def ndtri(p):  # noqa: D103
+    from scipy.special import ndtri as _ndtri
+
+    return _ndtri(p)
 
 
 @dataclass(frozen=True)

@@ -172,7 +172,7 @@ def save_packing(packing: Packing, path: str | os.PathLike) -> Path:
     try:
         with os.fdopen(fd, "wb") as handle:
             np.savez_compressed(handle, **arrays)
-        os.replace(tmp, path)
+        _publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
@@ -231,3 +231,11 @@ def load_packing(path: str | os.PathLike) -> Packing:
         population_names=names,
         extras=extras,
     )
+
+
+def _publish(tmp: str, path: Path) -> None:
+    """Give the temporary file the usual permissions and move it into place."""
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    os.replace(tmp, path)

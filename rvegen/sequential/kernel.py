@@ -27,6 +27,8 @@ from rvegen.sequential.grid import grid_insert, grid_layer, grid_query, grid_sca
 
 OK, FLOOR_REST, TOO_MANY_EVENTS, DEGENERATE = 0, 1, 2, 3
 _PSI_MIN = 1e-12
+#: a further perturbation in the same drop turns by the golden angle
+_GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
 
 
 @nb.njit(cache=True)
@@ -283,14 +285,15 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             return OK
         if state == FALL:
             continue
+        turn = az + _GOLDEN * counts[1]
         if state == APEX or state == CREST:
             counts[1] += 1
         if state == ROLL1 or state == APEX:
-            phi0, s, psi_end = _arc_circle(p, pos[a], az + 2.399963 * counts[1], circle)
+            phi0, s, psi_end = _arc_circle(p, pos[a], turn, circle)
             n_stop = 0
             skip_b = -1
         elif state == ROLL2 or state == CREST:
-            phi0, s, psi_end = _ring_circle(p, pos[a], pos[b], v, az + 2.399963 * counts[1], circle)
+            phi0, s, psi_end = _ring_circle(p, pos[a], pos[b], v, turn, circle)
             if psi_end < 0.0:
                 return DEGENERATE
             stops[0] = _release_height(p, pos[a], pos[b])

@@ -1,0 +1,25 @@
+"""``rvegen check FILE``: an independent certificate of a packing; exit 1 if it fails."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    parser = commands.add_parser("check", help="certify a packing.npz (exit 1 if it fails)",
+                                 description=__doc__)
+    parser.add_argument("file", metavar="FILE", help="packing.npz")
+
+
+def execute(args: argparse.Namespace) -> int:
+    """Print the certificate; 0 when every check passes, 1 otherwise."""
+    from rvegen.errors import InputError
+    from rvegen.packing import load_packing
+    from rvegen.verify import certify
+
+    if not str(args.file).endswith(".npz"):
+        raise InputError(f"'{args.file}': expected a packing .npz (mesh checks come with meshing)")
+    certificate = certify(load_packing(args.file))
+    print(certificate.summary())
+    return 0 if certificate.ok else 1

@@ -1,0 +1,55 @@
+"""Pieces the subcommands share: scene arguments and a progress display."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+
+def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
+    """``SCENE``, ``--out`` and ``--set`` as every scene-driven subcommand takes them."""
+    parser.add_argument("scene", metavar="SCENE", help="scene file (TOML)")
+    parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    parser.add_argument("--set", metavar="TABLE.KEY=VALUE", action="append", default=[],
+                        dest="overrides",
+                        help="override one scene entry, value in TOML syntax "
+                             "(for example packing.trials=4 or population.0.radius=1.5); "
+                             "may be repeated")
+    parser.add_argument("--quiet", action="store_true", help="no progress display")
+
+
+class Progress:
+    """A deposition progress bar on a terminal (tqdm); silent otherwise or with --quiet."""
+
+    def __init__(self, quiet: bool, label: str = "placed"):
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(desc=label, unit=" spheres", file=sys.stderr, leave=False)
+
+    def callback(self) -> Callable[[int, int], None] | None:
+        """The function the generator calls after each batch (None when silent)."""
+        if self.bar is None:
+            return None
+
+        def update(placed: int, rejected_in_a_row: int) -> None:
+            self.bar.update(placed - self.bar.n)
+            self.bar.set_postfix(rejected_in_a_row=rejected_in_a_row, refresh=False)
+
+        return update
+
+    def close(self) -> None:
+        """Remove the bar."""
+        if self.bar is not None:
+            self.bar.close()
+
+
+def report_line(document: dict) -> str:
+    """One-line summary of a metrics document."""
+    cert = "certified" if document["certificate"]["ok"] else "CERTIFICATE FAILED"
+    return (f"{document['n_particles']} particles, density {document['packing_density']:.4f} "
+            f"(bulk {document['bulk_density']:.4f}), mean coordination "
+            f"{document['mean_coordination']:.3f}, {cert}, "
+            f"pack {document['timings']['pack']:.2f} s")

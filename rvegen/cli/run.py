@@ -1,0 +1,31 @@
+"""``rvegen run SCENE --out DIR``: every stage the scene asks for."""
+
+from __future__ import annotations
+
+import argparse
+
+from rvegen.cli.common import Progress, add_scene_arguments, report_line
+
+
+def add_parser(commands: argparse._SubParsersAction) -> None:
+    """Register the subcommand."""
+    parser = commands.add_parser("run", help="every stage the scene asks for",
+                                 description=__doc__)
+    add_scene_arguments(parser)
+
+
+def execute(args: argparse.Namespace) -> int:
+    """Run the pipeline; one line of results on stdout."""
+    from rvegen.pipeline import run
+    from rvegen.scene import load_scene
+
+    scene = load_scene(args.scene, args.overrides)
+    progress = Progress(args.quiet)
+    try:
+        document = run(scene, args.out, progress.callback())
+    finally:
+        progress.close()
+    if not args.quiet:
+        print(report_line(document))
+        print(f"wrote {args.out}/packing.npz and {args.out}/metrics.json")
+    return 0

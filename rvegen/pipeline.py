@@ -1,0 +1,118 @@
+"""The stages a scene asks for, in memory (:func:`pack`, :func:`measure`) and on disk (:func:`run`).
+
+Stages hand each other objects; only :func:`run` and the command line write
+files, each atomically, so a failure in a later stage keeps what the earlier
+stages wrote.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from rvegen._version import __version__
+from rvegen.io import write_json
+from rvegen.packing import Packing
+from rvegen.scene import Scene
+
+__all__ = ["PackResult", "pack", "measure", "run"]
+
+
+@dataclass
+class PackResult:
+    """A packing with what its generator reports about it."""
+
+    packing: Packing
+    stats: dict[str, Any]
+    seconds: float
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def pack(scene: Scene, progress: Callable[[int, int], None] | None = None) -> PackResult:
+    """Run the packing method the scene names.
+
+    Examples
+    --------
+    >>> from rvegen import load_scene, pack
+    >>> scene = load_scene("examples/powder_bed.toml", ["packing.max_particles=50"])
+    >>> pack(scene).packing.n
+    50
+    """
+    started = time.perf_counter()
+    if scene.packing.method == "drop":
+        from rvegen.sequential.deposition import deposit
+
+        packing, stats = deposit(scene.container, scene.populations, scene.packing, progress)
+        details: dict[str, Any] = stats.as_dict()
+    else:  # pragma: no cover - the scene validator admits only known methods
+        raise ValueError(f"unknown packing method {scene.packing.method!r}")
+    seconds = time.perf_counter() - started
+    return PackResult(packing, details, seconds, {"pack": seconds})
+
+
+def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
+    """Structure metrics of a packing (the body of ``metrics.json``)."""
+    from rvegen.analysis import analyse
+
+    spec = scene.analysis if scene is not None else None
+    options: dict[str, Any] = {}
+    if spec is not None:
+        options = {"contact_tolerance": spec.contact_tolerance, "core_margin": spec.core_margin,
+                   "pdf_r_max": spec.pdf_r_max, "pdf_dr": spec.pdf_dr}
+    return analyse(packing, **options)
+
+
+def certify(packing: Packing) -> dict[str, Any]:
+    """Independent certificate of a packing, as a JSON-friendly dict."""
+    from rvegen.verify import certify as _certify
+
+    certificate = _certify(packing)
+    return {"ok": certificate.ok, "checks": certificate.checks,
+            "failures": certificate.failures}
+
+
+def metrics_document(scene: Scene, result: PackResult, metrics: dict[str, Any],
+                     certificate: dict[str, Any], timings: dict[str, float]) -> dict[str, Any]:
+    """Assemble ``metrics.json``: the analysis, the run's seed, stats and timings."""
+    document = dict(metrics)
+    document.update({
+        "seed": scene.packing.seed,
+        "method": scene.packing.method,
+        "rvegen_version": __version__,
+        "populations": scene.population_names,
+        "generator": result.stats,
+        "certificate": certificate,
+        "timings": timings,
+    })
+    return document
+
+
+def run(scene: Scene, out: str | os.PathLike,
+        progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Every stage the scene asks for; writes ``packing.npz`` and ``metrics.json`` to ``out``.
+
+    Returns the metrics document. Raises :class:`~rvegen.errors.StageError`
+    after writing both files when the certificate fails.
+    """
+    from rvegen.errors import StageError
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    result = pack(scene, progress)
+    result.packing.save(out / "packing.npz")
+    started = time.perf_counter()
+    metrics = measure(result.packing, scene)
+    analyse_seconds = time.perf_counter() - started
+    started = time.perf_counter()
+    certificate = certify(result.packing)
+    timings = {"pack": result.seconds, "analyse": analyse_seconds,
+               "check": time.perf_counter() - started}
+    document = metrics_document(scene, result, metrics, certificate, timings)
+    write_json(out / "metrics.json", document)
+    if not certificate["ok"]:
+        raise StageError("the packing failed its certificate: " + "; ".join(certificate["failures"]))
+    return document
