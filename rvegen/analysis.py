@@ -62,7 +62,7 @@ def neighbour_pairs(
     appears once per image within reach and a sphere can meet its own image
     (``first == second``).
     """
-    periodic = np.asarray(periodic, dtype=bool)
+    box, periodic = np.asarray(box, dtype=np.float64), np.asarray(periodic, dtype=bool)
     size = box[1] - box[0]
     coords, boxsize, shifts = _search_space(center, box, periodic, cutoff)
     tree = cKDTree(coords, boxsize=boxsize)

@@ -82,7 +82,7 @@ class SizeDistribution:
         p_lo, p_hi = self.cdf_bounds()
         u = p_lo + (p_hi - p_lo) * rng.random(n)
         values = self._from_standard(ndtri(u))
-        return np.clip(values, self.low, self.high)
+        return np.clip(values, self.low, min(self.high, self.largest))
 
     def quantiles(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """Radii below which the fractions ``p`` (by number) lie."""
@@ -104,7 +104,10 @@ class SizeDistribution:
 
     @property
     def largest(self) -> float:
-        """Largest radius the distribution can draw (finite: truncated at 1e-9 tails)."""
+        """Largest radius drawn: ``max``, or for an unbounded law its 1 - 1e-9 quantile.
+
+        Draws beyond it are clipped to it, so grids and checks can rely on it.
+        """
         if self.kind == "fixed":
             return self.loc
         if math.isfinite(self.high):

@@ -196,9 +196,9 @@ def _check_inside(
     outside = _outside_mask(packing, tolerance, check_top)
     rows = np.flatnonzero(outside.any(axis=1))
     shown = [int(k) for k in rows[:_SHOWN]]
-    axes = ["".join(_AXES[a] for a in np.flatnonzero(outside[k])) for k in shown]
     details = {"n_outside": int(rows.size), "outside_indices": shown}
-    where = ", ".join(f"{k} ({a})" for k, a in zip(shown, axes))
+    where = ", ".join(f"{k} ({''.join(_AXES[a] for a in np.flatnonzero(outside[k]))})"
+                      for k in shown)
     failure = (f"inside: {rows.size} sphere(s) outside the container (periodic axes: centre "
                f"in [lo, hi); walls: whole sphere; top: centre); first: {where}")
     return "inside", rows.size == 0, details, failure

@@ -173,6 +173,19 @@ def test_fcc_paper_g_starts_at_the_nearest_neighbour_distance() -> None:
     assert np.count_nonzero(g) == 2
 
 
+def test_pair_distributions_through_many_images_match_a_large_cell() -> None:
+    # one sphere in a unit cell: every neighbour is one of its own images
+    small, large = simple_cubic(1), simple_cubic(4)
+    for function in (pair_distribution_paper, partial_pair_distribution):
+        r_small, g_small = function(small, 1.9, 0.03)
+        r_large, g_large = function(large, 1.9, 0.03)
+        np.testing.assert_allclose(r_small, r_large)
+        if isinstance(g_small, dict):
+            g_small, g_large = g_small[(0, 0)], g_large[(0, 0)]
+        np.testing.assert_allclose(g_small, g_large, rtol=1e-12)
+        assert np.count_nonzero(g_small) == 3  # shells at 1, sqrt 2, sqrt 3
+
+
 def test_fcc_partial_g_peaks_at_the_nearest_neighbour_distance() -> None:
     r, partial = partial_pair_distribution(fcc(4), 1.9, 0.01)
     g = partial[(0, 0)]

@@ -107,19 +107,33 @@ def resting_centre(supports: np.ndarray, distance: np.ndarray) -> np.ndarray:
     return candidates[np.argmax(candidates[:, 2])]
 
 
-@pytest.mark.parametrize(("apex_xy", "stable"), [((4.8, 4.6), True), ((6.5, 4.6), False)])
-def test_three_unequal_supports(apex_xy: tuple[float, float], stable: bool) -> None:
+def test_three_unequal_supports_pass() -> None:
     radius = np.array([1.0, 0.6, 0.8, 0.5])
     supports = np.array([[4.0, 4.0, 1.0], [5.6, 4.0, 0.6], [4.8, 5.6, 0.8]])
-    if not stable:
-        supports[1, :2] = apex_xy  # its projection leaves the triangle of the other two
-        supports[1, 1] -= 1.2
     apex = resting_centre(supports, radius[:3] + radius[3])
     np.testing.assert_allclose(np.linalg.norm(supports - apex, axis=1), radius[:3] + 0.5)
-    center = np.vstack([supports, apex])
-    certificate = certify(Packing.spheres(center, radius, BOX, BED))
+    certificate = certify(Packing.spheres(np.vstack([supports, apex]), radius, BOX, BED))
+    assert certificate.ok, certificate.failures
+    assert certificate.details["n_on_floor"] == 3
+    lifted = np.vstack([supports, apex + [0, 0, 1e-3]])
+    assert not certify(Packing.spheres(lifted, radius, BOX, BED)).checks["stable"]
+
+
+def test_square_pyramid_on_four_supports_passes() -> None:
+    base = [[4.0, 4.0, 1.0], [6.0, 4.0, 1.0], [4.0, 6.0, 1.0], [6.0, 6.0, 1.0]]
+    certificate = certify(unit_spheres(base + [[5.0, 5.0, 1 + math.sqrt(2)]]))
+    assert certificate.ok, certificate.failures
+    off_centre = unit_spheres(base[:2] + [[5.0, 4.0 + math.sqrt(1.5), 1 + math.sqrt(1.5)]])
+    assert not certify(off_centre).checks["stable"]  # two supports, leaning outwards
+
+
+def test_own_periodic_image_is_no_support() -> None:
+    # a periodic z cell two radii high: the sphere touches its own image above and below
+    packing = unit_spheres([[1.0, 1.0, 1.5]], box=np.array([[0, 0, 0], [5, 5, 2.0]]),
+                           periodic=(True, True, True))
+    certificate = certify(packing)
     assert certificate.checks["no_overlap"]
-    assert certificate.checks["stable"] is stable, certificate.failures
+    assert not certificate.checks["stable"]
 
 
 def test_centre_outside_the_periodic_cell_fails() -> None:

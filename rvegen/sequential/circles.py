@@ -99,6 +99,47 @@ def obstacle_coefficients(circle, center):
     return A, B, C
 
 
+@nb.njit(cache=True)
+def near_circle(circle, dx, dy, dz, reach):
+    """Whether a ball of radius ``reach`` at offset ``(dx, dy, dz)`` from the centre meets the circle.
+
+    The distance from a point to the circle is ``sqrt(h^2 + (q - rho)^2)`` with
+    ``h`` its height over the circle's plane and ``q`` its distance from the
+    axis in that plane.
+    """
+    a0, a1, a2 = circle[3], circle[4], circle[5]
+    b0, b1, b2 = circle[6], circle[7], circle[8]
+    along_a = dx * a0 + dy * a1 + dz * a2
+    along_b = dx * b0 + dy * b1 + dz * b2
+    h2 = max(0.0, dx * dx + dy * dy + dz * dz - along_a * along_a - along_b * along_b)
+    q = math.sqrt(along_a * along_a + along_b * along_b)
+    return h2 + (q - circle[9]) ** 2 < reach * reach * (1.0 + 1e-9)
+
+
+@nb.njit(cache=True)
+def arc_bounds(circle, phi0, s, psi_end, margin, lo, hi):
+    """Bounding box of the arc ``phi0 .. phi0 + s psi_end``, grown by ``margin``.
+
+    Each coordinate is ``G_i + rho A_i cos(phi - d_i)``; its extremes are the
+    arc's ends and the angles ``d_i`` and ``d_i + pi`` when the arc passes them.
+    """
+    rho = circle[9]
+    for i in range(3):
+        ai, bi = circle[3 + i], circle[6 + i]
+        start = ai * math.cos(phi0) + bi * math.sin(phi0)
+        end_phi = phi0 + s * psi_end
+        end = ai * math.cos(end_phi) + bi * math.sin(end_phi)
+        low, high = min(start, end), max(start, end)
+        amplitude = math.hypot(ai, bi)
+        d = math.atan2(bi, ai)
+        if travel(d, phi0, s) <= psi_end:
+            high = amplitude
+        if travel(d + math.pi, phi0, s) <= psi_end:
+            low = -amplitude
+        lo[i] = circle[i] + rho * low - margin
+        hi[i] = circle[i] + rho * high + margin
+
+
 def make_circle() -> np.ndarray:
     """Storage of a circle: centre (3), a (3), b (3), rho."""
     return np.zeros(10)

@@ -18,7 +18,8 @@ import numba as nb
 import numpy as np
 
 from rvegen.sequential.circles import (
-    circle_point, first_entry, height_crossing, obstacle_coefficients, travel,
+    arc_bounds, circle_point, first_entry, height_crossing, near_circle, obstacle_coefficients,
+    travel,
 )
 from rvegen.sequential.contacts import (
     APEX, CREST, FALL, MAX_CONTACTS, ROLL1, ROLL2, STABLE, decide, find_contacts, min_image,
@@ -139,7 +140,8 @@ def _release_height(p, a, b):
 
 
 @nb.njit(cache=True)
-def _path_obstacles(circle, p, r, cen, rad, grid, buf, skip_a, skip_b, ids, n_contacts):
+def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a, skip_b, ids,
+                    n_contacts):
     """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2)``.
 
     ``R`` is the contact distance; ``limit`` the squared distance below which
@@ -148,9 +150,9 @@ def _path_obstacles(circle, p, r, cen, rad, grid, buf, skip_a, skip_b, ids, n_co
     a deeper overlap counts.
     """
     params, shape, head, nxt, ent, counters, stamp = grid
-    reach = circle[9] + r
-    lo = np.array([circle[0] - reach, circle[1] - reach, circle[2] - reach])
-    hi = np.array([circle[0] + reach, circle[1] + reach, circle[2] + reach])
+    lo = np.empty(3)
+    hi = np.empty(3)
+    arc_bounds(circle, phi0, s, psi_end, r, lo, hi)
     count = grid_query(lo, hi, params, shape, head, nxt, ent, counters, stamp, buf)
     obstacles = np.empty((2 * count + 16, 5))
     n = 0
@@ -176,6 +178,8 @@ def _path_obstacles(circle, p, r, cen, rad, grid, buf, skip_a, skip_b, ids, n_co
             for sy in (-1.0, 0.0, 1.0):
                 dy = dy0 + sy * params[4]
                 if abs(dy) > limit or dx * dx + dy * dy + dz * dz > limit * limit:
+                    continue
+                if not near_circle(circle, dx, dy, dz, contact):
                     continue
                 if n == obstacles.shape[0]:
                     grown = np.empty((2 * n, 5))
@@ -270,6 +274,7 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     stops = np.empty(2)
     n_contacts = 0
     state = FALL
+    fresh = False
     for event in range(max_events):
         counts[0] += 1
         if state == FALL:
@@ -278,7 +283,10 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
                 p[2] = r
                 out[:] = p
                 return FLOOR_REST
-        n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
+            fresh = False
+        if not fresh:
+            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
+        fresh = False
         state, a, b = decide(p, pos, n_contacts, v)
         if state == STABLE:
             out[:] = p
@@ -302,8 +310,8 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             skip_b = ids[b]
         else:
             return DEGENERATE
-        obstacles, n_obs = _path_obstacles(circle, p, r, cen, rad, grid, buf, ids[a], skip_b,
-                                           ids, n_contacts)
+        obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf,
+                                           ids[a], skip_b, ids, n_contacts)
         if step > 0.0:
             psi, floor = _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
                                         stops[:n_stop], step)
@@ -322,6 +330,7 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
             if n_contacts <= 3:
                 _polish(p, pos, reach, n_contacts)
+            fresh = True
         state = -2
     out[:] = p
     return TOO_MANY_EVENTS
