@@ -47,6 +47,7 @@ class Population:
     shape: str
     radius: SizeDistribution
     number_fraction: float
+    count: int | None = None
 
 
 @dataclass(frozen=True)
@@ -219,8 +220,11 @@ def _population(data: Any, index: int) -> tuple[Population, float | None]:
     shape = table.choice("shape", ("sphere",), "sphere")
     radius = _size_distribution(table, path)
     fraction = table.number("number_fraction", None, positive=True)
+    count = table.integer("count", None, minimum=1)
+    if count is not None and fraction is not None:
+        raise SceneError(table.entry("count"), "either count or number_fraction, not both")
     table.finish()
-    return Population(name, shape, radius, 1.0), fraction
+    return Population(name, shape, radius, 1.0, count), fraction
 
 
 def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
@@ -232,11 +236,20 @@ def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
     for k, name in enumerate(names):
         if name in names[:k]:
             raise SceneError(f"population.{k}.name", "a name not used by another population", name)
+    counts = [p.count for p, _ in parsed]
+    if any(c is not None for c in counts):
+        if None in counts:
+            k = counts.index(None)
+            raise SceneError(f"population.{k}.count",
+                             "a count for every population when one has a count")
+        total = sum(counts)
+        return tuple(Population(p.name, p.shape, p.radius, p.count / total, p.count)
+                     for p, _ in parsed)
     fractions = [f for _, f in parsed]
     if len(parsed) > 1 and any(f is None for f in fractions):
         k = fractions.index(None)
         raise SceneError(f"population.{k}.number_fraction",
-                         "a positive number for every population of a mixture")
+                         "a positive number (or a count) for every population of a mixture")
     weights = [1.0 if f is None else f for f in fractions]
     total = sum(weights)
     return tuple(Population(p.name, p.shape, p.radius, w / total)
@@ -279,6 +292,9 @@ def _analysis(raw: dict[str, Any]) -> AnalysisSpec:
     optional = {key: table.number(key, None, positive=True)
                 for key in ("core_margin", "pdf_r_max", "pdf_dr")}
     spec = AnalysisSpec(table.number("contact_tolerance", 1e-6, positive=True), **optional)
+    if spec.pdf_r_max is not None and spec.pdf_dr is not None and spec.pdf_dr >= spec.pdf_r_max:
+        raise SceneError("analysis.pdf_dr", f"a bin width below pdf_r_max ({spec.pdf_r_max:g})",
+                         spec.pdf_dr)
     table.finish()
     return spec
 
@@ -313,7 +329,12 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
                              "[true, true, false] for method 'drop' (walls are not simulated)",
                              list(container.periodic))
     _check_fits(container, populations)
-    return Scene(container, populations, packing, _analysis(raw), copy.deepcopy(raw), source)
+    analysis = _analysis(raw)
+    if analysis.core_margin is not None and 2 * analysis.core_margin >= container.size[2]:
+        raise SceneError("analysis.core_margin",
+                         f"a margin below half the container height ({container.size[2] / 2:g})",
+                         analysis.core_margin)
+    return Scene(container, populations, packing, analysis, copy.deepcopy(raw), source)
 
 
 def _parse_value(text: str) -> Any:

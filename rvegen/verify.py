@@ -13,8 +13,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import nnls
 
-from rvegen.analysis import neighbour_pairs
 from rvegen.errors import InputError
+from rvegen.neighbours import neighbour_pairs
 from rvegen.packing import Packing
 
 __all__ = ["Certificate", "certify", "certify_spheres"]
@@ -130,9 +130,10 @@ def certify_spheres(
     of the drop-and-roll method (Visscher & Bolsterli 1972; Zhou, Zhang &
     Chen 2009, Fig. 2): sphere ``i`` is stable when it touches the floor, or
     when ``e_z = sum_j lambda_j n_ij`` with ``lambda_j >= 0`` over the earlier
-    spheres ``j < i`` it touches, ``n_ij = (c_i - c_j) / |c_i - c_j|``. For
-    three supports this holds exactly when the centre's projection lies in the
-    triangle of the supports' projections. Spheres with three supports are
+    spheres ``j < i`` it touches, ``n_ij = (c_i - c_j) / |c_i - c_j|``, and
+    the floor is the plane ``z = box[0, 2]``. For three supports below the
+    sphere this holds exactly when the centre's projection lies in the
+    triangle of the supports' projections (the paper's test). Spheres with three supports are
     solved in one batched 3x3 system; the others, and any the batch rejects,
     by non-negative least squares (accepted at a residual below 1e-6). A
     sphere balanced on one sphere directly below it, or in a groove exactly

@@ -147,3 +147,32 @@ def test_unreadable_scene_files(tmp_path):
     bad.write_text("[container\n")
     with pytest.raises(SceneError, match="valid TOML"):
         load_scene(bad)
+
+
+def test_counts_for_every_population_or_none():
+    raw = _raw()
+    for population, count in zip(raw["population"], (30, 50)):
+        del population["number_fraction"]
+        population["count"] = count
+    scene = parse_scene(raw)
+    assert [p.count for p in scene.populations] == [30, 50]
+    assert [p.number_fraction for p in scene.populations] == pytest.approx([0.375, 0.625])
+    del raw["population"][1]["count"]
+    with pytest.raises(SceneError, match="population.1.count"):
+        parse_scene(raw)
+    with pytest.raises(SceneError, match="population.0.count"):
+        parse_scene(apply_overrides(_raw(), ["population.0.count=9"]))
+
+
+@pytest.mark.parametrize("analysis,entry", [
+    ({"core_margin": 25.0}, "analysis.core_margin"),
+    ({"pdf_r_max": 4.0, "pdf_dr": 5.0}, "analysis.pdf_dr"),
+    ({"contact_tolerance": -1.0}, "analysis.contact_tolerance"),
+    ({"bins": 3}, "analysis.bins"),
+])
+def test_bad_analysis_entries_are_named(analysis, entry):
+    raw = _raw()
+    raw["analysis"] = analysis
+    with pytest.raises(SceneError) as info:
+        parse_scene(raw)
+    assert info.value.entry == entry

@@ -29,7 +29,7 @@ def build_parser() -> argparse.ArgumentParser:
                "2 bad scene or input, 1 a stage failed.")
     parser.add_argument("--version", action="version", version=f"rvegen {__version__}")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, module in _COMMANDS.items():
+    for module in _COMMANDS.values():
         module.add_parser(commands)
     return parser
 

@@ -87,10 +87,24 @@ def _capacity_estimate(container: Container, populations: tuple[Population, ...]
     return int(0.7 * volume / (4.0 / 3.0 * math.pi * r_mean**3)) + BATCH
 
 
-def _draw_batch(rng: np.random.Generator, populations: tuple[Population, ...], trials: int):
+def _phase_sequence(rng: np.random.Generator, populations: tuple[Population, ...]):
+    """With counts: every sphere to drop, in a seeded random order; otherwise None."""
+    if populations[0].count is None:
+        return None
+    return rng.permutation(np.repeat(np.arange(len(populations)), [p.count for p in populations]))
+
+
+def _draw_batch(rng: np.random.Generator, populations: tuple[Population, ...], trials: int,
+                sequence: np.ndarray | None = None, start: int = 0):
     weights = np.array([p.number_fraction for p in populations])
-    phases = rng.choice(len(populations), size=BATCH, p=weights) if len(populations) > 1 \
-        else np.zeros(BATCH, dtype=np.int64)
+    if sequence is not None:
+        phases = np.zeros(BATCH, dtype=np.int64)
+        chunk = sequence[start:start + BATCH]
+        phases[: chunk.size] = chunk
+    elif len(populations) > 1:
+        phases = rng.choice(len(populations), size=BATCH, p=weights)
+    else:
+        phases = np.zeros(BATCH, dtype=np.int64)
     radii = np.empty(BATCH)
     for index, population in enumerate(populations):
         members = phases == index
@@ -98,6 +112,14 @@ def _draw_batch(rng: np.random.Generator, populations: tuple[Population, ...], t
     drops = rng.random((BATCH, trials, 2))
     azimuths = rng.random((BATCH, trials)) * (2.0 * np.pi)
     return phases.astype(np.int64), radii, drops, azimuths
+
+
+def _stop_reason(n: int, max_particles: int, sequence: np.ndarray | None, consumed: int) -> str:
+    if n >= max_particles:
+        return "max_particles"
+    if sequence is not None and consumed >= sequence.size:
+        return "counts"
+    return "rejections"
 
 
 def deposit(
@@ -135,7 +157,9 @@ def deposit(
     a sphere whose resting centre lies above the container height is rejected
     (a kept sphere may stick out of the top plane, which cuts it); filling
     ends after ``stop_after_rejections`` consecutive rejections, or once
-    ``max_particles`` are placed.
+    ``max_particles`` are placed. When the populations give a ``count``, exactly
+    those spheres are dropped, in a seeded random order; one that is rejected is
+    not dropped again, so the bed holds fewer when the box is too small.
     """
     from rvegen.sequential.grid import Grid
     from rvegen.sequential.kernel import deposit_batch
@@ -144,7 +168,10 @@ def deposit(
     rng = np.random.default_rng(spec.seed)
     r_max = max(p.radius.largest for p in populations)
     z_max = container.size[2]
-    capacity = min(_capacity_estimate(container, populations), spec.max_particles or 1 << 62)
+    limit = spec.max_particles or 1 << 62
+    if populations[0].count is not None:
+        limit = min(limit, sum(p.count for p in populations))
+    capacity = min(_capacity_estimate(container, populations), limit)
     capacity = max(capacity, BATCH) + BATCH
     grid = Grid(container.size, _cell_size(populations), z_max + 2 * r_max, capacity, r_max)
     center = np.zeros((capacity, 3))
@@ -154,6 +181,8 @@ def deposit(
     state = np.zeros(7, dtype=np.int64)
     stop_after = spec.stop_after_rejections or default_stop_after(container, populations)
     max_particles = spec.max_particles or (1 << 62)
+    sequence = _phase_sequence(rng, populations)
+    consumed = 0
     step = spec.step_angle if spec.rolling == "step" else 0.0
     settings = np.array([z_max, step, MAX_EVENTS, CONTACT_EPS, stop_after, max_particles, 0.0])
     while True:
@@ -164,21 +193,24 @@ def deposit(
             phase = np.concatenate([phase, np.zeros(capacity - phase.shape[0], dtype=np.int64)])
             buf = np.zeros(capacity, dtype=np.int64)
             grid.reserve(capacity)
-        phases, radii, drops, azimuths = _draw_batch(rng, populations, spec.trials)
+        phases, radii, drops, azimuths = _draw_batch(rng, populations, spec.trials, sequence,
+                                                     consumed)
+        size = BATCH if sequence is None else min(BATCH, sequence.size - consumed)
         grid_arrays = (grid.params, grid.shape, grid.head, grid.next_entry, grid.entry_sphere,
                        grid.counters, grid.stamp)
-        used = deposit_batch(center, radius, phase, state, grid_arrays, buf, radii, phases,
-                             drops, azimuths, settings)
+        used = deposit_batch(center, radius, phase, state, grid_arrays, buf, radii[:size],
+                             phases[:size], drops[:size], azimuths[:size], settings)
+        consumed += used
         if progress is not None:
             progress(int(state[0]), int(state[1]))
-        if used < BATCH:
+        if used < size or (sequence is not None and consumed >= sequence.size):
             break
     n = int(state[0])
     stats = DepositionStats(
         placed=n, rejected=int(state[2]), failed_trials=int(state[3]), events=int(state[4]),
         perturbations=int(state[5]), floor_rests=int(state[6]),
         seconds=time.perf_counter() - started,
-        stop_reason="max_particles" if n >= max_particles else "rejections")
+        stop_reason=_stop_reason(n, max_particles, sequence, consumed))
     box = np.array([[0.0, 0.0, 0.0], list(container.size)])
     packing = Packing.spheres(center[:n].copy(), radius[:n].copy(), box,
                               periodic=container.periodic, phase=phase[:n].copy(),

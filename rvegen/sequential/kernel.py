@@ -18,11 +18,25 @@ import numba as nb
 import numpy as np
 
 from rvegen.sequential.circles import (
-    arc_bounds, circle_point, first_entry, height_crossing, near_circle, obstacle_coefficients,
+    arc_bounds,
+    circle_point,
+    first_entry,
+    height_crossing,
+    near_circle,
+    obstacle_coefficients,
     travel,
 )
 from rvegen.sequential.contacts import (
-    APEX, CREST, FALL, MAX_CONTACTS, ROLL1, ROLL2, STABLE, decide, find_contacts, min_image,
+    APEX,
+    CREST,
+    FALL,
+    MAX_CONTACTS,
+    ROLL1,
+    ROLL2,
+    STABLE,
+    decide,
+    find_contacts,
+    min_image,
 )
 from rvegen.sequential.grid import grid_insert, grid_layer, grid_query, grid_scan
 
@@ -275,7 +289,7 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     n_contacts = 0
     state = FALL
     fresh = False
-    for event in range(max_events):
+    for _ in range(max_events):
         counts[0] += 1
         if state == FALL:
             _fall(p, r, cen, rad, grid, buf, ids, n_contacts)

@@ -8,7 +8,11 @@ import numpy as np
 import pytest
 
 from rvegen.sequential.circles import (
-    circle_point, first_entry, height_crossing, obstacle_coefficients, travel,
+    circle_point,
+    first_entry,
+    height_crossing,
+    obstacle_coefficients,
+    travel,
 )
 
 

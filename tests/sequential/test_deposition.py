@@ -90,3 +90,12 @@ def test_stepped_rolling_overlaps_shrink_with_the_step(step):
     overlap = certificate.details["max_overlap"]
     # a contact is declared at the first increment that overlaps: depth of order R * step
     assert 0.0 <= overlap <= 2.0 * step
+
+
+def test_counts_drop_exactly_those_spheres():
+    populations = [{"name": "large", "radius": 2.0, "count": 12},
+                   {"name": "small", "radius": 1.0, "count": 40}]
+    packing, stats = _deposit(_scene(populations, (16.0, 16.0, 20.0), seed=8, trials=2))
+    assert np.bincount(packing.phase).tolist() == [12, 40]
+    assert stats.stop_reason == "counts" and stats.rejected == 0
+    assert certify(packing).ok
