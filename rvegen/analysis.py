@@ -155,7 +155,7 @@ def _bins(r_max: float, dr: float) -> tuple[FloatArray, FloatArray]:
     if dr <= 0 or r_max < dr:
         raise ValueError(f"pair distribution bins need 0 < dr <= r_max, got dr={dr}, "
                          f"r_max={r_max}")
-    edges = dr * np.arange(int(math.floor(r_max / dr + 1e-9)) + 1)
+    edges = dr * np.arange(int(math.floor(r_max / dr + 1e-9)) + 1, dtype=np.float64)
     return edges, 0.5 * (edges[1:] + edges[:-1])
 
 

@@ -82,7 +82,7 @@ class SizeDistribution:
         p_lo, p_hi = self.cdf_bounds()
         u = p_lo + (p_hi - p_lo) * rng.random(n)
         values = self._from_standard(ndtri(u))
-        return np.clip(values, self.low, min(self.high, self.largest))
+        return np.clip(values, self.smallest, self.largest)
 
     def quantiles(self, p: NDArray[np.float64]) -> NDArray[np.float64]:
         """Radii below which the fractions ``p`` (by number) lie."""
@@ -99,8 +99,8 @@ class SizeDistribution:
 
     @property
     def smallest(self) -> float:
-        """Smallest radius the distribution can draw."""
-        return self.loc if self.kind == "fixed" else max(self.low, self.quantile(0.0))
+        """Smallest radius drawn: ``min``, or for a law unbounded below its 1e-9 quantile."""
+        return self.loc if self.kind == "fixed" else max(self.low, self.quantile(1e-9))
 
     @property
     def largest(self) -> float:
@@ -118,7 +118,7 @@ class SizeDistribution:
         """Number-mean radius, by quadrature of the truncated law."""
         return float(np.mean(self.quantiles((np.arange(20000) + 0.5) / 20000)))
 
-    def describe(self) -> dict[str, float | str]:
+    def describe(self) -> dict[str, float | str | None]:
         """JSON-friendly summary."""
         return {"kind": self.kind, "loc": self.loc, "scale": self.scale,
                 "min": self.low, "max": self.high if math.isfinite(self.high) else None}

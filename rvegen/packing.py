@@ -171,7 +171,7 @@ def save_packing(packing: Packing, path: str | os.PathLike) -> Path:
     fd, tmp = tempfile.mkstemp(prefix=".packing-", suffix=".npz", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)
+            np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
         _publish(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

@@ -66,13 +66,29 @@ def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
     return analyse(packing, **options)
 
 
-def certify(packing: Packing) -> dict[str, Any]:
+def overlap_tolerance(scene: Scene | None) -> float:
+    """Overlap the certificate allows, relative to the smaller radius of a pair.
+
+    ``1e-9`` for exact rolling. Stepped rolling declares a contact at the
+    first increment that overlaps, at most one step of travel deep: ``(r + r_k)
+    step`` over the smaller radius, so ``(1 + r_max / r_min) step``.
+    """
+    if scene is None or scene.packing.rolling != "step":
+        return 1e-9
+    r_max = max(p.radius.largest for p in scene.populations)
+    r_min = min(p.radius.smallest for p in scene.populations)
+    return (1.0 + r_max / r_min) * scene.packing.step_angle
+
+
+def certify(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
     """Independent certificate of a packing, as a JSON-friendly dict."""
     from rvegen.verify import certify as _certify
 
-    certificate = _certify(packing)
+    tolerance = overlap_tolerance(scene)
+    certificate = _certify(packing, overlap_tolerance=tolerance)
     return {"ok": certificate.ok, "checks": certificate.checks,
-            "failures": certificate.failures}
+            "failures": certificate.failures, "overlap_tolerance": tolerance,
+            "max_overlap": certificate.details.get("max_overlap")}
 
 
 def metrics_document(scene: Scene, result: PackResult, metrics: dict[str, Any],
@@ -108,7 +124,7 @@ def run(scene: Scene, out: str | os.PathLike,
     metrics = measure(result.packing, scene)
     analyse_seconds = time.perf_counter() - started
     started = time.perf_counter()
-    certificate = certify(result.packing)
+    certificate = certify(result.packing, scene)
     timings = {"pack": result.seconds, "analyse": analyse_seconds,
                "check": time.perf_counter() - started}
     document = metrics_document(scene, result, metrics, certificate, timings)

@@ -96,7 +96,8 @@ class _Table:
     def __init__(self, data: Any, path: str):
         if not isinstance(data, dict):
             raise SceneError(path, "a table", data)
-        self.data, self.path, self.used = data, path, set()
+        self.data, self.path = data, path
+        self.used: set[str] = set()
 
     def entry(self, key: str) -> str:
         return f"{self.path}.{key}" if self.path else key
@@ -192,7 +193,8 @@ def _size_distribution(table: _Table, pop_path: str) -> SizeDistribution:
         basis = law.choice("basis", ("number", "volume"), "number")
         if basis == "volume" and kind == "normal":
             raise SceneError(law.entry("basis"), "'number' for a normal law ('volume' needs lognormal)", basis)
-        loc, scale = distributions.fit_quantiles(kind, *(factor * v for v in d), basis=basis)
+        d10, d50, d90 = (factor * v for v in d)
+        loc, scale = distributions.fit_quantiles(kind, d10, d50, d90, basis=basis)
         if kind == "lognormal":
             dist = SizeDistribution("lognormal", loc, scale, low, high)
         else:
@@ -242,16 +244,16 @@ def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
             k = counts.index(None)
             raise SceneError(f"population.{k}.count",
                              "a count for every population when one has a count")
-        total = sum(counts)
-        return tuple(Population(p.name, p.shape, p.radius, p.count / total, p.count)
-                     for p, _ in parsed)
+        given = [int(c or 0) for c in counts]
+        return tuple(Population(p.name, p.shape, p.radius, c / sum(given), c)
+                     for (p, _), c in zip(parsed, given))
     fractions = [f for _, f in parsed]
     if len(parsed) > 1 and any(f is None for f in fractions):
         k = fractions.index(None)
         raise SceneError(f"population.{k}.number_fraction",
                          "a positive number (or a count) for every population of a mixture")
-    weights = [1.0 if f is None else f for f in fractions]
-    total = sum(weights)
+    weights = [1.0 if f is None else float(f) for f in fractions]
+    total = float(sum(weights))
     return tuple(Population(p.name, p.shape, p.radius, w / total)
                  for (p, _), w in zip(parsed, weights))
 

@@ -174,7 +174,7 @@ def _check_overlap(
     has_worst = worst >= 0 and overlap[worst] > 0
     pair = [int(first[worst]), int(second[worst])] if has_worst else None
     largest = float(overlap[worst]) if has_worst else 0.0
-    details = {"max_overlap": largest, "worst_pair": pair, "n_overlapping_pairs": bad}
+    details: dict[str, object] = {"max_overlap": largest, "worst_pair": pair, "n_overlapping_pairs": bad}
     failure = (f"no_overlap: {bad} pair(s) overlap by more than {tolerance:g} of the smaller "
                f"radius; spheres {pair} overlap by {largest:.3e}")
     return "no_overlap", bad == 0, details, failure

@@ -87,3 +87,16 @@ def test_console_script_runs(examples, tmp_path):
     out = subprocess.run(["rvegen", "pack", str(examples / "powder_bed.toml"), "--out",
                           str(tmp_path), *SMALL], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
+
+
+def test_stepped_rolling_is_certified_against_its_own_bound(examples, tmp_path):
+    out = tmp_path / "stepped"
+    status = main(["run", str(examples / "powder_bed.toml"), "--out", str(out), *SMALL,
+                   "--set", "packing.rolling=step", "--set", "packing.step_angle=0.02",
+                   "--set", "packing.trials=1"])
+    assert status == 0
+    certificate = json.loads((out / "metrics.json").read_text())["certificate"]
+    assert certificate["overlap_tolerance"] == pytest.approx(3 * 0.02)
+    assert 1e-9 < certificate["max_overlap"] <= certificate["overlap_tolerance"]
+    assert main(["check", str(out / "packing.npz")]) == 1
+    assert main(["check", str(out / "packing.npz"), "--overlap-tolerance", "0.06"]) == 0

@@ -10,6 +10,9 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("check", help="certify a packing.npz (exit 1 if it fails)",
                                  description=__doc__)
     parser.add_argument("file", metavar="FILE", help="packing.npz")
+    parser.add_argument("--overlap-tolerance", type=float, default=1e-9, metavar="TOL",
+                        help="largest overlap allowed, relative to the smaller radius "
+                             "(default 1e-9; a stepped-rolling bed needs about 2 x step_angle)")
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -20,6 +23,8 @@ def execute(args: argparse.Namespace) -> int:
 
     if not str(args.file).endswith(".npz"):
         raise InputError(f"'{args.file}': expected a packing .npz (mesh checks come with meshing)")
-    certificate = certify(load_packing(args.file))
+    if not args.overlap_tolerance >= 0:
+        raise InputError(f"--overlap-tolerance: expected a number >= 0, got {args.overlap_tolerance}")
+    certificate = certify(load_packing(args.file), overlap_tolerance=args.overlap_tolerance)
     print(certificate.summary())
     return 0 if certificate.ok else 1

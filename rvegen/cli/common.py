@@ -31,12 +31,13 @@ class Progress:
 
     def callback(self) -> Callable[[int, int], None] | None:
         """The function the generator calls after each batch (None when silent)."""
-        if self.bar is None:
+        bar = self.bar
+        if bar is None:
             return None
 
         def update(placed: int, rejected_in_a_row: int) -> None:
-            self.bar.update(placed - self.bar.n)
-            self.bar.set_postfix(rejected_in_a_row=rejected_in_a_row, refresh=False)
+            bar.update(placed - bar.n)
+            bar.set_postfix(rejected_in_a_row=rejected_in_a_row, refresh=False)
 
         return update
 

@@ -63,7 +63,7 @@ class Bed:
                  capacity: int = 1024):
         from rvegen.sequential.grid import Grid
 
-        self.size = tuple(float(s) for s in size)
+        self.size: tuple[float, float, float] = (float(size[0]), float(size[1]), float(size[2]))
         self.r_max = float(r_max)
         self.grid = Grid(self.size, cell, self.size[2] + 2 * r_max, capacity, r_max)
         self.center = np.zeros((capacity, 3))

@@ -91,7 +91,8 @@ def _phase_sequence(rng: np.random.Generator, populations: tuple[Population, ...
     """With counts: every sphere to drop, in a seeded random order; otherwise None."""
     if populations[0].count is None:
         return None
-    return rng.permutation(np.repeat(np.arange(len(populations)), [p.count for p in populations]))
+    counts = [int(p.count or 0) for p in populations]
+    return rng.permutation(np.repeat(np.arange(len(populations)), counts))
 
 
 def _draw_batch(rng: np.random.Generator, populations: tuple[Population, ...], trials: int,
@@ -170,7 +171,7 @@ def deposit(
     z_max = container.size[2]
     limit = spec.max_particles or 1 << 62
     if populations[0].count is not None:
-        limit = min(limit, sum(p.count for p in populations))
+        limit = min(limit, sum(int(p.count or 0) for p in populations))
     capacity = min(_capacity_estimate(container, populations), limit)
     capacity = max(capacity, BATCH) + BATCH
     grid = Grid(container.size, _cell_size(populations), z_max + 2 * r_max, capacity, r_max)
