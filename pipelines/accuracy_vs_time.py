@@ -37,6 +37,31 @@ from rvegen.verify import certify  # noqa: E402
 STEPS = (0.1, 0.03, 0.01, 3e-3, 1e-3, 3e-4, 1e-4)
 CASES = {"monosize": monosize(), "bimodal 5:5": bimodal(5, 5)}
 
+READING = """\
+- **Overlap is linear in the step.** Stepping declares a contact at the first increment
+  that overlaps, so the overlap is up to one increment of travel deep: 2·step for monosize
+  (path radius 2r), up to 4·step for the 2:1 mixture (a large sphere rolling on a large
+  one meets a small one). These are the bounds that `rvegen run` certifies a stepped bed
+  against. Nearly every contact of a stepped bed overlaps. Exact rolling leaves overlaps
+  below 1e-14 of the radius, which is rounding.
+- **Stepping biases the structure upwards.** Spheres that overlap sit lower and touch
+  more. At 0.1 rad the density is 0.05 too high and the coordination 0.3 too high. At 0.01
+  rad the bias is still +0.005 in density and +0.035 in coordination for monosize, about a
+  seed standard deviation in density and ten in coordination. It falls within the seed
+  scatter at about 1e-3 rad.
+- **Exact rolling is cheap.** Below about 3e-3 rad a stepped bed costs in proportion to
+  1/step. Exact rolling costs about as much as stepping at 0.01 rad (0.08 s against
+  0.07 s for the monosize bed), a step that still biases the coordination. Matching the
+  exact structure within the seed scatter takes 1e-3 rad and 2.6 times the time. No
+  finite step reaches exact rolling's overlaps. Coarse steps are a little faster than
+  exact rolling, and that is all they offer.
+- **No unstable spheres in either mode.** A stepped sphere comes to rest where the same
+  stability judgement finds it balanced by its (overlapping) contacts, and the
+  independent certificate agrees. Stepping's error is geometric (overlap, bias), not
+  mechanical.
+- The number of legs per drop (falls and rolls) hardly depends on the mode: about 4.2.
+"""
+
 
 def measure(populations, rolling: str, step: float | None, seeds: int) -> dict:
     runs = []
@@ -113,7 +138,7 @@ def write_markdown(results: dict, seeds: int, info: dict) -> Path:
                 f"{r['overlapping_pairs'][0]:.0f} | {r['unstable'][0]:.1f} | "
                 f"{r['events_per_drop'][0]:.2f} |")
         lines.append("")
-    lines += ["## Reading it", "", "READING", "", f"Machine: {info}", ""]
+    lines += ["## Reading it", "", READING, "", f"Machine: {info}", ""]
     path = DOCS / "accuracy_vs_time.md"
     path.write_text("\n".join(lines))
     return path
@@ -122,7 +147,19 @@ def write_markdown(results: dict, seeds: int, info: dict) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--from-json", action="store_true",
+                        help="redraw the figure and rewrite the page from docs/data")
     args = parser.parse_args()
+    if args.from_json:
+        import json
+
+        from common import DATA
+
+        data = json.loads((DATA / "accuracy_vs_time.json").read_text())
+        plot(data["results"], FIGURES / "accuracy_vs_time.png")
+        print(write_markdown(data["results"], len(next(iter(data["results"].values()))[0]["runs"]),
+                             data["machine"]))
+        return
     warm_up()
     results = {}
     for case, populations in CASES.items():

@@ -74,8 +74,18 @@ def write_markdown(rows: list[dict], paper: dict, info: dict) -> Path:
             f"| {row['n']:,.0f} | {len(row['seconds'])} | {row['median_seconds']:.3f} | "
             f"{row['spheres_per_second']:,.0f} | {row['microseconds_per_sphere']:.1f} | "
             f"{ratio:.2f} |")
-    lines += ["", "Shaking costs about l times as much per kept sphere: every trial is a full "
-              "drop, and the rejected drops at the end of filling are l drops each.", ""]
+    single = {r["n_target"]: r for r in rows if r["trials"] == 1}
+    shaken = {r["n_target"]: r for r in rows if r["trials"] > 1}
+    ratios = ", ".join(f"{shaken[n]['microseconds_per_sphere'] / single[n]['microseconds_per_sphere']:.1f}"
+                       for n in sorted(single) if n in shaken)
+    lines += ["", f"Shaking with l = 4 costs {ratios} times as much per kept sphere (N = 10^3 "
+              "… 10^6): every trial is a full drop, while drawing the sphere, choosing the "
+              "lowest trial and inserting it are paid once.", "",
+              "Targets of the issue: the paper's box in under 0.5 s once compiled; 10^6 spheres "
+              "(no shaking) in under 2 minutes; the cost per sphere at 10^6 at most twice that "
+              "at 10^4. The growth from 10^5 to 10^6 is most likely memory traffic (the centres, "
+              "radii and grid of a 10^6 bed no longer fit in cache); it has not been profiled.",
+              ""]
     path = DOCS / "benchmarks.md"
     path.write_text("\n".join(lines))
     return path
@@ -84,7 +94,17 @@ def write_markdown(rows: list[dict], paper: dict, info: dict) -> Path:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--max-n", type=int, default=1_000_000)
+    parser.add_argument("--from-json", action="store_true",
+                        help="rewrite docs/benchmarks.md from docs/data/benchmark_speed.json")
     args = parser.parse_args()
+    if args.from_json:
+        import json
+
+        from common import DATA
+
+        data = json.loads((DATA / "benchmark_speed.json").read_text())
+        print(write_markdown(data["rows"], data["paper_box"], data["machine"]))
+        return
     warm_up()
     paper = paper_box()
     print("paper box", {k: v["median_seconds"] for k, v in paper.items()}, flush=True)

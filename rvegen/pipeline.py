@@ -70,14 +70,15 @@ def overlap_tolerance(scene: Scene | None) -> float:
     """Overlap the certificate allows, relative to the smaller radius of a pair.
 
     ``1e-9`` for exact rolling. Stepped rolling declares a contact at the
-    first increment that overlaps, at most one step of travel deep: ``(r + r_k)
-    step`` over the smaller radius, so ``(1 + r_max / r_min) step``.
+    first increment that overlaps, at most one step of travel deep: the path's
+    radius (at most ``r + r_j <= 2 r_max``) times ``step``, over the smaller
+    radius of the pair, so ``2 (r_max / r_min) step``.
     """
     if scene is None or scene.packing.rolling != "step":
         return 1e-9
     r_max = max(p.radius.largest for p in scene.populations)
     r_min = min(p.radius.smallest for p in scene.populations)
-    return (1.0 + r_max / r_min) * scene.packing.step_angle
+    return 2.0 * (r_max / r_min) * scene.packing.step_angle
 
 
 def certify(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:

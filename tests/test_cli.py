@@ -96,7 +96,7 @@ def test_stepped_rolling_is_certified_against_its_own_bound(examples, tmp_path):
                    "--set", "packing.trials=1"])
     assert status == 0
     certificate = json.loads((out / "metrics.json").read_text())["certificate"]
-    assert certificate["overlap_tolerance"] == pytest.approx(3 * 0.02)
+    assert certificate["overlap_tolerance"] == pytest.approx(2 * 2 * 0.02)
     assert 1e-9 < certificate["max_overlap"] <= certificate["overlap_tolerance"]
     assert main(["check", str(out / "packing.npz")]) == 1
-    assert main(["check", str(out / "packing.npz"), "--overlap-tolerance", "0.06"]) == 0
+    assert main(["check", str(out / "packing.npz"), "--overlap-tolerance", "0.08"]) == 0

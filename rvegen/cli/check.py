@@ -12,7 +12,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser.add_argument("file", metavar="FILE", help="packing.npz")
     parser.add_argument("--overlap-tolerance", type=float, default=1e-9, metavar="TOL",
                         help="largest overlap allowed, relative to the smaller radius "
-                             "(default 1e-9; a stepped-rolling bed needs about 2 x step_angle)")
+                             "(default 1e-9; a stepped-rolling bed needs 2 x (r_max/r_min) x step_angle)")
 
 
 def execute(args: argparse.Namespace) -> int:

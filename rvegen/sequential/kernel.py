@@ -255,19 +255,59 @@ def _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights, 
 
 
 @nb.njit(cache=True)
-def _polish(p, pos, reach, n):
-    """Two Gauss-Newton steps putting ``p`` back at the contact distances of its supports."""
+def _solve_small(gram, rhs, n, out):
+    """Solve an ``n x n`` (n <= 3) system by Cramer's rule; False when singular."""
+    if n == 1:
+        out[0] = rhs[0] / gram[0, 0]
+        return True
+    if n == 2:
+        det = gram[0, 0] * gram[1, 1] - gram[0, 1] * gram[1, 0]
+        if abs(det) < 1e-10:
+            return False
+        out[0] = (rhs[0] * gram[1, 1] - gram[0, 1] * rhs[1]) / det
+        out[1] = (gram[0, 0] * rhs[1] - rhs[0] * gram[1, 0]) / det
+        return True
+    det = (gram[0, 0] * (gram[1, 1] * gram[2, 2] - gram[1, 2] * gram[2, 1])
+           - gram[0, 1] * (gram[1, 0] * gram[2, 2] - gram[1, 2] * gram[2, 0])
+           + gram[0, 2] * (gram[1, 0] * gram[2, 1] - gram[1, 1] * gram[2, 0]))
+    if abs(det) < 1e-10:
+        return False
+    for col in range(3):
+        m = gram.copy()
+        for row in range(3):
+            m[row, col] = rhs[row]
+        out[col] = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+                    - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+                    + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])) / det
+    return True
+
+
+@nb.njit(cache=True)
+def _polish(p, pos, reach, n, work):
+    """Two Gauss-Newton steps putting ``p`` back at the contact distances of its supports.
+
+    Least-norm steps ``dp = -J^T (J J^T)^-1 r`` for the ``n <= 3`` distance
+    residuals ``r_k = |p - c_k| - R_k`` (``J`` holds the unit normals).
+    """
+    jac, gram, res, y = work
     for _ in range(2):
-        jac = np.empty((n, 3))
-        res = np.empty(n)
         for k in range(n):
-            d = p - pos[k]
-            dist = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
-            jac[k] = d / dist
+            dist = 0.0
+            for i in range(3):
+                jac[k, i] = p[i] - pos[k, i]
+                dist += jac[k, i] ** 2
+            dist = math.sqrt(dist)
+            for i in range(3):
+                jac[k, i] /= dist
             res[k] = dist - reach[k]
-        gram = jac @ jac.T
-        if n == 1 or abs(np.linalg.det(gram)) > 1e-10:
-            p -= jac.T @ np.linalg.solve(gram, res)
+        for a in range(n):
+            for b in range(n):
+                gram[a, b] = jac[a, 0] * jac[b, 0] + jac[a, 1] * jac[b, 1] + jac[a, 2] * jac[b, 2]
+        if not _solve_small(gram, res, n, y):
+            return
+        for i in range(3):
+            for k in range(n):
+                p[i] -= jac[k, i] * y[k]
 
 
 @nb.njit(cache=True)
@@ -286,6 +326,7 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     v = np.empty(3)
     circle = np.empty(10)
     stops = np.empty(2)
+    work = (np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3))
     n_contacts = 0
     state = FALL
     fresh = False
@@ -342,8 +383,8 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             return FLOOR_REST
         if step == 0.0:
             n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
-            if n_contacts <= 3:
-                _polish(p, pos, reach, n_contacts)
+            if 0 < n_contacts <= 3:
+                _polish(p, pos, reach, n_contacts, work)
             fresh = True
         state = -2
     out[:] = p

@@ -1,0 +1,7 @@
+"""``python -m rvegen``: the same as the ``rvegen`` command."""
+
+import sys
+
+from rvegen.cli import main
+
+sys.exit(main())
