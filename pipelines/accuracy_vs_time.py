@@ -52,7 +52,7 @@ READING = """\
 - **Exact rolling is cheap.** Below about 3e-3 rad a stepped bed costs in proportion to
   1/step. Exact rolling costs about as much as stepping at 0.01 rad (0.08 s against
   0.07 s for the monosize bed), a step that still biases the coordination. Matching the
-  exact structure within the seed scatter takes 1e-3 rad and 2.6 times the time. No
+  exact structure within the seed scatter takes 1e-3 rad and 2.5 times the time. No
   finite step reaches exact rolling's overlaps. Coarse steps are a little faster than
   exact rolling, and that is all they offer.
 - **No unstable spheres in either mode.** A stepped sphere comes to rest where the same
