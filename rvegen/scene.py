@@ -20,6 +20,7 @@ from typing import Any
 from rvegen import distributions
 from rvegen.distributions import SizeDistribution
 from rvegen.errors import SceneError
+from rvegen.mesh.spec import MeshSpec, parse_mesh
 
 __all__ = [
     "Scene", "Container", "Population", "PackingSpec", "AnalysisSpec",
@@ -28,7 +29,7 @@ __all__ = [
 
 METHODS = ("drop",)
 ROLLING = ("exact", "step")
-_NOT_YET = {"mesh": "meshing", "report": "the report stage"}
+_NOT_YET = {"report": "the report stage"}
 
 
 @dataclass(frozen=True)
@@ -83,6 +84,7 @@ class Scene:
     analysis: AnalysisSpec = field(default_factory=AnalysisSpec)
     raw: dict[str, Any] = field(default_factory=dict, compare=False)
     source: Path | None = None
+    mesh: MeshSpec | None = None
 
     @property
     def population_names(self) -> list[str]:
@@ -319,9 +321,9 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     for key in raw:
         if key in _NOT_YET:
             raise SceneError(key, f"no [{key}] table: {_NOT_YET[key]} is not part of this version")
-        if key not in ("container", "population", "packing", "analysis"):
-            raise SceneError(key, "one of the tables container, population, packing, analysis",
-                             "an unknown table")
+        if key not in ("container", "population", "packing", "analysis", "mesh"):
+            raise SceneError(key, "one of the tables container, population, packing, analysis, "
+                             "mesh", "an unknown table")
     container = _container(raw)
     populations = _populations(raw)
     packing = _packing(raw)
@@ -336,7 +338,8 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
         raise SceneError("analysis.core_margin",
                          f"a margin below half the container height ({container.size[2] / 2:g})",
                          analysis.core_margin)
-    return Scene(container, populations, packing, analysis, copy.deepcopy(raw), source)
+    mesh = parse_mesh(raw["mesh"]) if "mesh" in raw else None
+    return Scene(container, populations, packing, analysis, copy.deepcopy(raw), source, mesh)
 
 
 def _parse_value(text: str) -> Any:

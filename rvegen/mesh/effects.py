@@ -1,0 +1,281 @@
+"""The contact effect a scene names, and where the box cuts the particles.
+
+Before a mesher sees a layout, two kinds of degenerate geometry are removed,
+each only in the way the ``[mesh]`` table asks, and every change is reported:
+
+- **Contacts.** ``contacts = "gap"`` shrinks every particle about its centre
+  by the factor ``1 - gap/2``, so a touching pair opens to at least ``gap``
+  times its smaller radius. ``contacts = "neck"`` joins every sphere pair
+  whose gap is at most ``contact_tolerance`` times the smaller radius with a
+  neck of radius ``neck_radius`` times the smaller radius: each sphere gets a
+  cylindrical stub along the line of centres, ending on the plane that divides
+  the gap (the tangent plane for touching spheres), and the two stubs meet on a
+  shared disk, which is the interface of the two particles. A sphere touching
+  the floor gets a flat contact disk of the neck radius. With no ``contacts``
+  entry, contacts are left as they are.
+- **Tangency with the box.** A particle whose extent comes within
+  ``face_tolerance`` of its radius of a face is tangent to it. The cut moves
+  first: the periodic window is offset (the layout is periodic, so any window
+  is the same RVE); the floor and top planes are moved. A particle still
+  tangent after that is shrunk about its centre until it clears the face by
+  the tolerance, and is listed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvegen.errors import InputError
+from rvegen.mesh.spec import MeshSpec
+from rvegen.neighbours import neighbour_pairs
+from rvegen.packing import SPHERE, Packing
+from rvegen.shapes import bounding_radius, inradius, support
+
+__all__ = ["Neck", "Prepared", "prepare"]
+
+_OFFSETS = 96  # candidate window offsets per periodic axis
+
+
+@dataclass(frozen=True)
+class Neck:
+    """A neck between spheres ``first`` and ``second`` (rows of the packing).
+
+    ``plane`` is the centre of the shared disk in the frame of ``first``;
+    ``axis`` the unit vector from ``first`` to ``second``'s nearest image;
+    ``shift`` the translation from that image to ``second`` itself.
+    """
+
+    first: int
+    second: int
+    plane: NDArray[np.float64]
+    axis: NDArray[np.float64]
+    radius: float
+    shift: NDArray[np.float64]
+
+
+@dataclass
+class Prepared:
+    """A layout ready for the mesher: bodies, the box that cuts them, necks and a report."""
+
+    bodies: Packing
+    box: NDArray[np.float64]
+    necks: list[Neck] = field(default_factory=list)
+    floor_discs: list[int] = field(default_factory=list)
+    contact_pairs: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
+    report: dict[str, object] = field(default_factory=dict)
+
+
+def _contact_pairs(packing: Packing, tolerance: float) -> tuple[NDArray[np.int64], NDArray]:
+    """Pairs whose surfaces are within ``tolerance`` times the smaller size; their separations."""
+    reach = 2.0 * float(bounding_radius(packing).max(initial=0.0)) * (1.0 + tolerance)
+    first, second, separation = neighbour_pairs(packing.center, packing.box, packing.periodic,
+                                                reach)
+    keep = first != second
+    first, second, separation = first[keep], second[keep], separation[keep]
+    if not packing.is_spheres:
+        return np.c_[first, second], separation  # candidates; gaps unknown
+    r = packing.radius
+    gap = (np.linalg.norm(separation, axis=1) - r[first] - r[second]) / np.minimum(r[first],
+                                                                                    r[second])
+    close = gap <= tolerance
+    return np.c_[first[close], second[close]], separation[close]
+
+
+def _necks(packing: Packing, pairs: NDArray[np.int64], separation: NDArray,
+           fraction: float) -> list[Neck]:
+    if not packing.is_spheres:
+        raise InputError("contacts = 'neck' needs a sphere packing; use contacts = 'gap' for "
+                         "ellipsoids and cones")
+    r = packing.radius
+    necks = []
+    for (i, j), sep in zip(pairs, separation):
+        # sep points from j's image to i; the axis runs from i to j
+        distance = float(np.linalg.norm(sep))
+        axis = -sep / distance
+        gap = distance - r[i] - r[j]
+        to_plane = r[i] + gap * r[i] / (r[i] + r[j])
+        image = packing.center[i] - sep
+        necks.append(Neck(int(i), int(j), packing.center[i] + to_plane * axis, axis,
+                          fraction * float(min(r[i], r[j])), packing.center[j] - image))
+    return necks
+
+
+def _wrap(values: NDArray[np.float64], length: float) -> NDArray[np.float64]:
+    return values - length * np.floor(values / length + 0.5)
+
+
+def _clearance(lo: NDArray, hi: NDArray, plane: float, length: float | None) -> NDArray:
+    """Smallest distance of either extent to the plane (periodic: to any of its images)."""
+    if length is None:
+        return np.minimum(np.abs(lo - plane), np.abs(hi - plane))
+    return np.minimum(np.abs(_wrap(lo - plane, length)), np.abs(_wrap(hi - plane, length)))
+
+
+def _extents(bodies: Packing, axis: int) -> tuple[NDArray, NDArray]:
+    e = np.zeros(3)
+    e[axis] = 1.0
+    c = bodies.center[:, axis]
+    return c - support(bodies, -e), c + support(bodies, e)
+
+
+def _best_offset(lo, hi, scale, plane0, length, span, tolerance) -> float:
+    """Offset in ``[0, span)`` of a periodic plane that leaves fewest tangent bodies."""
+    best, best_key = 0.0, None
+    for offset in span * np.arange(_OFFSETS) / _OFFSETS:
+        ratio = _clearance(lo, hi, plane0 + offset, length) / scale
+        key = (int(np.sum(ratio < tolerance)), -float(ratio.min(initial=np.inf)))
+        if best_key is None or key < best_key:
+            best, best_key = float(offset), key
+        if key[0] == 0 and offset == 0.0:
+            break
+    return best
+
+
+def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
+    """Extent along ``axis`` of each neck's rim, the circle where its stubs leave the spheres."""
+    if not necks:
+        return np.zeros(0), np.zeros(0)
+    centre = np.array([n.plane[axis] for n in necks])
+    half = np.array([n.radius * np.sqrt(max(0.0, 1.0 - n.axis[axis] ** 2)) for n in necks])
+    return centre - half, centre + half
+
+
+def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
+               necks: list[Neck]) -> NDArray:
+    """Offset periodic windows and move the floor and top planes away from tangencies."""
+    box = box.copy()
+    scale = inradius(bodies)
+    r_min = float(scale.min(initial=1.0))
+    tol = spec.face_tolerance
+    moved: dict[str, float] = {}
+    neck_scale = np.array([n.radius / spec.neck_radius for n in necks])
+    for axis in range(3):
+        lo, hi = _extents(bodies, axis)
+        length = float(box[1, axis] - box[0, axis])
+        if bodies.periodic[axis]:
+            rim_lo, rim_hi = _rim_extents(necks, axis)
+            offset = _best_offset(np.r_[lo, rim_lo], np.r_[hi, rim_hi], np.r_[scale, neck_scale],
+                                  box[0, axis], length, r_min, tol)
+            box[:, axis] += offset
+            moved["xyz"[axis] + "_window_offset"] = offset
+            continue
+        floor = lo - box[0, axis]
+        resting = np.abs(floor) <= 1e-6 * scale
+        if axis == 2 and spec.contacts == "neck" and np.any(resting):
+            a = spec.neck_radius * r_min
+            box[0, axis] += r_min - np.sqrt(r_min**2 - a**2)  # floor contacts become discs
+            moved["floor_raised_for_necks"] = float(box[0, axis])
+        elif np.any(np.abs(floor) < tol * scale):
+            box[0, axis] -= _away(floor, scale, tol)
+            moved["xyz"[axis] + "min_moved_to"] = float(box[0, axis])
+        top = box[1, axis] - hi
+        if np.any(np.abs(top) < tol * scale):
+            box[1, axis] += _away(top, scale, tol)
+            moved["xyz"[axis] + "max_moved_to"] = float(box[1, axis])
+    report["cuts"] = moved
+    return box
+
+
+def _away(distance: NDArray, scale: NDArray, tol: float) -> float:
+    """How far to move a non-periodic plane outward so no body is within ``tol`` of it."""
+    near = np.abs(distance) < tol * scale
+    # bodies just inside (distance >= 0): move the plane out until they clear it
+    return float(np.max(tol * scale[near] - distance[near], initial=0.0))
+
+
+def _shrink_tangent(bodies: Packing, box: NDArray, spec: MeshSpec, floor_discs: set[int],
+                    report: dict) -> None:
+    """Shrink the bodies still tangent to a face until they clear it by the tolerance."""
+    scale = inradius(bodies)
+    tol = spec.face_tolerance
+    factor = np.ones(bodies.n)
+    keep_on_floor = np.isin(np.arange(bodies.n), sorted(floor_discs))
+    for axis in range(3):
+        lo, hi = _extents(bodies, axis)
+        centre = bodies.center[:, axis]
+        length = float(box[1, axis] - box[0, axis]) if bodies.periodic[axis] else None
+        planes = [box[0, axis]] if length else [box[0, axis], box[1, axis]]
+        for index, plane in enumerate(planes):
+            for extent in (lo, hi):
+                gap = extent - plane if length is None else _wrap(extent - plane, length)
+                near = np.abs(gap) < tol * scale
+                if axis == 2 and index == 0:
+                    near &= ~keep_on_floor
+                for k in np.flatnonzero(near):
+                    to_plane = abs(centre[k] - (extent[k] - gap[k]))
+                    reach = abs(extent[k] - centre[k])
+                    factor[k] = min(factor[k], max(0.0, to_plane - tol * scale[k]) / reach)
+    shrunk = np.flatnonzero(factor < 1.0)
+    bodies.dims[shrunk] *= factor[shrunk, None]
+    report["shrunk_for_faces"] = {int(k): float(factor[k]) for k in shrunk}
+
+
+def _resize_tangent_necks(necks: list[Neck], box: NDArray, periodic: NDArray, spec: MeshSpec,
+                          report: dict) -> list[Neck]:
+    """Change the radius of a neck whose rim is tangent to a face, by the smaller change
+    that takes the rim a tolerance away from it (inside or across)."""
+    tol = spec.face_tolerance
+    changed: dict[str, float] = {}
+    out = []
+    for neck in necks:
+        radius = neck.radius
+        scale = neck.radius / spec.neck_radius
+        for axis in range(3):
+            spread = np.sqrt(max(0.0, 1.0 - neck.axis[axis] ** 2))
+            if spread < 1e-9:
+                continue
+            length = float(box[1, axis] - box[0, axis]) if periodic[axis] else None
+            planes = [box[0, axis]] if length else [box[0, axis], box[1, axis]]
+            for plane in planes:
+                offset = neck.plane[axis] - plane
+                if length is not None:
+                    offset = float(_wrap(np.array([offset]), length)[0])
+                reach = radius * spread
+                if abs(abs(offset) - reach) < tol * scale:
+                    shrink = (abs(offset) - tol * scale) / spread
+                    grow = (abs(offset) + tol * scale) / spread
+                    radius = shrink if radius - shrink <= grow - radius and shrink > 0 else grow
+        if radius != neck.radius:
+            changed[f"{neck.first}-{neck.second}"] = radius / neck.radius
+            neck = replace(neck, radius=float(radius))
+        out.append(neck)
+    report["necks_resized_for_faces"] = changed
+    return out
+
+
+def prepare(packing: Packing, spec: MeshSpec) -> Prepared:
+    """Apply the scene's contact effect and move the box cuts away from tangencies.
+
+    Returns a :class:`Prepared` whose ``report`` says what changed: the
+    effect, the contacts it treated, the moved cuts, shrunk particles and the
+    analytic volume fraction before and after.
+    """
+    bodies = Packing(packing.box.copy(), packing.periodic.copy(), packing.kind.copy(),
+                     packing.center.copy(), packing.rotation.copy(), packing.dims.copy(),
+                     packing.phase.copy(), list(packing.population_names))
+    report: dict[str, object] = {"contacts": spec.contacts}
+    pairs, separation = _contact_pairs(bodies, spec.contact_tolerance)
+    necks: list[Neck] = []
+    if spec.contacts == "gap":
+        bodies.dims *= 1.0 - 0.5 * spec.gap
+        report["scale"] = 1.0 - 0.5 * spec.gap
+    elif spec.contacts == "neck":
+        necks = _necks(bodies, pairs, separation, spec.neck_radius)
+    report["n_contacts"] = int(len(pairs))
+    box = _move_cuts(bodies, packing.box, spec, report, necks)
+    necks = _resize_tangent_necks(necks, box, bodies.periodic, spec, report)
+    floor_discs: list[int] = []
+    if spec.contacts == "neck" and "floor_raised_for_necks" in report["cuts"]:  # type: ignore[operator]
+        lo, _ = _extents(bodies, 2)
+        floor_discs = [int(k) for k in np.flatnonzero(np.abs(lo - packing.box[0, 2])
+                                                      <= 1e-6 * inradius(bodies))]
+    _shrink_tangent(bodies, box, spec, set(floor_discs), report)
+    if spec.contacts == "neck":
+        necks = [n for n in necks if n.radius < 0.999 * min(bodies.radius[n.first],
+                                                             bodies.radius[n.second])]
+    report["n_necks"] = len(necks)
+    report["floor_discs"] = len(floor_discs)
+    return Prepared(bodies, box, necks, floor_discs, pairs, report)

@@ -1,0 +1,118 @@
+"""Read the mesh out of gmsh into meshio objects with ``phase`` and ``particle`` cell data."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Extracted", "extract"]
+
+#: gmsh element type -> (meshio cell type, node permutation gmsh -> meshio/VTK)
+_VOLUME_TYPES = {4: ("tetra", None), 11: ("tetra10", [0, 1, 2, 3, 4, 5, 6, 7, 9, 8])}
+_SURFACE_TYPES = {2: ("triangle", None), 9: ("triangle6", None)}
+
+
+@dataclass
+class Extracted:
+    """Nodes, volume and surface cells of a gmsh mesh, and their gmsh element tags."""
+
+    points: NDArray[np.float64]
+    node_tags: NDArray[np.int64]
+    volume_type: str
+    volume_cells: NDArray[np.int64]
+    volume_tags: NDArray[np.int64]
+    phase: NDArray[np.int64]
+    particle: NDArray[np.int64]
+    surface_type: str
+    surface_cells: NDArray[np.int64]
+    surface_particle: NDArray[np.int64]
+    surface_phase: NDArray[np.int64]
+    surface_other: NDArray[np.int64]
+    surface_face: NDArray[np.int64]
+
+    def volume_mesh(self, with_sets: bool = False, names: list[str] | None = None) -> Any:
+        """The volume mesh as a ``meshio.Mesh`` (cell sets per phase for Abaqus)."""
+        import meshio
+
+        mesh = meshio.Mesh(self.points, [(self.volume_type, self.volume_cells)],
+                           cell_data={"phase": [self.phase], "particle": [self.particle]})
+        if with_sets:
+            labels = ["matrix", *(names or [])]
+            for phase in np.unique(self.phase):
+                label = labels[phase] if phase < len(labels) else f"phase_{phase}"
+                mesh.cell_sets[label.replace(" ", "_")] = [np.flatnonzero(self.phase == phase)]
+        return mesh
+
+    def surface_mesh(self) -> Any:
+        """Every interface and box face as triangles tagged with their particle."""
+        import meshio
+
+        used = np.unique(self.surface_cells)
+        remap = np.full(self.points.shape[0], -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        return meshio.Mesh(self.points[used], [(self.surface_type, remap[self.surface_cells])],
+                           cell_data={"particle": [self.surface_particle],
+                                      "phase": [self.surface_phase],
+                                      "other_particle": [self.surface_other],
+                                      "box_face": [self.surface_face]})
+
+
+def _elements(gmsh: Any, dim: int, tag: int, types: dict) -> tuple[str, NDArray, NDArray]:
+    element_types, element_tags, node_tags = gmsh.model.mesh.getElements(dim, tag)
+    for etype, etags, nodes in zip(element_types, element_tags, node_tags):
+        if etype in types:
+            name, order = types[etype]
+            cells = np.asarray(nodes, dtype=np.int64).reshape(len(etags), -1)
+            if order is not None:
+                cells = cells[:, order]
+            return name, cells, np.asarray(etags, dtype=np.int64)
+    return "", np.zeros((0, 0), dtype=np.int64), np.zeros(0, dtype=np.int64)
+
+
+def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[int, int],
+            face_surfaces: dict[str, list[int]]) -> Extracted:
+    """Collect nodes and elements of every volume and surface of the current model."""
+    node_tags, coords, _ = gmsh.model.mesh.getNodes()
+    node_tags = np.asarray(node_tags, dtype=np.int64)
+    index = np.full(int(node_tags.max(initial=0)) + 1, -1, dtype=np.int64)
+    index[node_tags] = np.arange(node_tags.size)
+    points = np.asarray(coords).reshape(-1, 3)
+    blocks, tags, phases, particles, volume_type = [], [], [], [], "tetra"
+    for volume in sorted(volume_particle):
+        name, cells, etags = _elements(gmsh, 3, volume, _VOLUME_TYPES)
+        if not name:
+            continue
+        volume_type = name
+        blocks.append(index[cells])
+        tags.append(etags)
+        phases.append(np.full(len(etags), phase_of_volume[volume], dtype=np.int64))
+        particles.append(np.full(len(etags), volume_particle[volume], dtype=np.int64))
+    face_of = {s: k for k, name in enumerate(("xmin", "xmax", "ymin", "ymax", "zmin", "zmax"))
+               for s in face_surfaces.get(name, [])}
+    sblocks, sparticle, sphase, sother, sface, surface_type = [], [], [], [], [], "triangle"
+    for _, surface in gmsh.model.getEntities(2):
+        name, cells, etags = _elements(gmsh, 2, surface, _SURFACE_TYPES)
+        if not name:
+            continue
+        surface_type = name
+        up, _ = gmsh.model.getAdjacencies(2, surface)
+        owners = sorted((volume_particle.get(int(v), -1) for v in up), reverse=True)
+        owners += [-1] * (2 - len(owners))
+        phase = max((phase_of_volume.get(int(v), 0) for v in up), default=0)
+        sblocks.append(index[cells])
+        sparticle.append(np.full(len(etags), owners[0], dtype=np.int64))
+        sother.append(np.full(len(etags), owners[1], dtype=np.int64))
+        sphase.append(np.full(len(etags), phase, dtype=np.int64))
+        sface.append(np.full(len(etags), face_of.get(surface, -1), dtype=np.int64))
+    cat = np.concatenate
+    volume_cells, surface_cells = cat(blocks), cat(sblocks)
+    used = np.unique(volume_cells)  # drop free points (size-field attractors)
+    renumber = np.full(points.shape[0], -1, dtype=np.int64)
+    renumber[used] = np.arange(used.size)
+    return Extracted(points[used], node_tags[used], volume_type, renumber[volume_cells],
+                     cat(tags), cat(phases), cat(particles), surface_type,
+                     renumber[surface_cells], cat(sparticle), cat(sphase), cat(sother),
+                     cat(sface))

@@ -1,0 +1,213 @@
+"""Mesh a packing: effects, OCC model, size fields, gmsh meshing, quality, extraction.
+
+:func:`mesh_packing` runs in memory and returns a :class:`MeshResult`;
+:func:`rvegen.mesh.output.write_mesh` writes its files.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rvegen.errors import StageError
+from rvegen.mesh.effects import Prepared, prepare
+from rvegen.mesh.extract import Extracted, extract
+from rvegen.mesh.geometry import Model, add_physical_groups, build_model, set_periodic
+from rvegen.mesh.session import gmsh_session
+from rvegen.mesh.spec import ALGORITHMS, MeshSpec
+from rvegen.packing import Packing
+from rvegen.shapes import inradius
+
+__all__ = ["MeshResult", "mesh_packing"]
+
+
+@dataclass
+class MeshResult:
+    """A meshed RVE and what was done to make it."""
+
+    extracted: Extracted
+    prepared: Prepared
+    model: Model
+    spec: MeshSpec
+    names: list[str]
+    report: dict[str, Any] = field(default_factory=dict)
+    msh: dict[str, bytes] = field(default_factory=dict)
+
+
+def _contact_points(prepared: Prepared, spec: MeshSpec) -> np.ndarray:
+    """Centres of the neck disks, or midpoints of the opened gaps."""
+    if prepared.necks:
+        return np.array([n.plane for n in prepared.necks])
+    if spec.contacts == "gap" and len(prepared.contact_pairs):
+        bodies = prepared.bodies
+        size = prepared.box[1] - prepared.box[0]
+        d = bodies.center[prepared.contact_pairs[:, 1]] - bodies.center[prepared.contact_pairs[:, 0]]
+        d -= np.where(bodies.periodic, size * np.round(d / size), 0.0)
+        return bodies.center[prepared.contact_pairs[:, 0]] + 0.5 * d
+    return np.zeros((0, 3))
+
+
+def _size_fields(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float) -> None:
+    """Finer elements where particles meet: at neck disks and across opened gaps.
+
+    A size callback (no extra model entities, which would disturb periodic
+    constraints): the size grows linearly from ``contact_refinement * size``
+    within ``d_min`` of a contact point to ``size`` at ``d_min + 2 size``.
+    """
+    points = _contact_points(prepared, spec)
+    if not len(points) or spec.contact_refinement >= 1.0:
+        return
+    from scipy.spatial import cKDTree
+
+    box = prepared.box
+    length = box[1] - box[0]
+    d_min = max(max((n.radius for n in prepared.necks), default=0.0), 0.5 * size)
+    d_max = d_min + 2.0 * size
+    images = [points]
+    for axis in np.flatnonzero(prepared.bodies.periodic):  # images near the faces
+        for sign in (-1.0, 1.0):
+            shifted = points.copy()
+            shifted[:, axis] += sign * length[axis]
+            inside = np.all((shifted > box[0] - d_max) & (shifted < box[1] + d_max), axis=1)
+            images.append(shifted[inside])
+    tree = cKDTree(np.concatenate(images))
+    fine = size * spec.contact_refinement
+
+    def callback(dim, tag, x, y, z, lc):  # noqa: ANN001, ARG001 - gmsh's signature
+        distance, _ = tree.query((x, y, z), distance_upper_bound=d_max)
+        if distance >= d_max:
+            return lc
+        return min(lc, fine + (size - fine) * max(0.0, distance - d_min) / (d_max - d_min))
+
+    gmsh.model.mesh.setSizeCallback(callback)
+
+
+def _options(gmsh: Any, spec: MeshSpec, size: float, r_min: float) -> None:
+    gmsh.option.setNumber("Mesh.MeshSizeMax", size)
+    gmsh.option.setNumber("Mesh.MeshSizeMin", size * spec.min_size_ratio)
+    gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", max(6, round(2 * math.pi * r_min / size)))
+    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
+    gmsh.option.setNumber("Mesh.Algorithm3D", ALGORITHMS[spec.algorithm])
+    gmsh.option.setNumber("Mesh.Optimize", 0)
+    gmsh.option.setNumber("Mesh.MaxNumThreads3D", spec.threads)
+    gmsh.option.setNumber("Mesh.ElementOrder", 1)
+
+
+def _quality(gmsh: Any, tags: np.ndarray) -> dict[str, dict[str, float]]:
+    out = {}
+    for name in ("minSICN", "gamma"):
+        q = np.asarray(gmsh.model.mesh.getElementQualities(tags, name))
+        out[name] = {"min": float(q.min()), "p1": float(np.percentile(q, 1)),
+                     "median": float(np.median(q)), "below_0.1": int(np.sum(q < 0.1))}
+    return out
+
+
+def _contacts_hint(prepared: Prepared) -> str:
+    pairs = prepared.contact_pairs
+    if not len(pairs) or prepared.report.get("contacts"):
+        return ""
+    shown = ", ".join(f"{i}-{j}" for i, j in pairs[:8])
+    return (f"; {len(pairs)} particle pair(s) touch or nearly touch (first: {shown}): "
+            "set mesh.contacts = \"gap\" or \"neck\"")
+
+
+def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = None,
+                 verbose: bool = False) -> MeshResult:
+    """Mesh the RVE of a packing as ``spec`` says.
+
+    Raises
+    ------
+    StageError
+        When gmsh fails; the message names the particles in contact and the
+        effect that would cure it.
+    """
+    names = list(names if names is not None else packing.population_names)
+    timings: dict[str, float] = {}
+    started = time.perf_counter()
+    prepared = prepare(packing, spec)
+    r_min = float(inradius(prepared.bodies).min(initial=1.0))
+    size = spec.element_size(r_min)
+    timings["effects"] = time.perf_counter() - started
+    try:
+        with gmsh_session(spec.threads, verbose) as gmsh:
+            result = _mesh_in_session(gmsh, prepared, spec, size, r_min, names, timings)
+    except StageError:
+        raise
+    except Exception as exc:
+        raise StageError(f"gmsh failed: {exc}{_contacts_hint(prepared)}") from exc
+    result.report["timings"] = timings
+    return result
+
+
+def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float, r_min: float,
+                     names: list[str], timings: dict[str, float]) -> MeshResult:
+    clock = time.perf_counter()
+    model = build_model(gmsh, prepared)
+    timings["geometry"] = time.perf_counter() - clock
+    _size_fields(gmsh, prepared, spec, size)  # adds points: before any mesh constraint
+    phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
+    set_periodic(gmsh, model, prepared.box)
+    _options(gmsh, spec, size, r_min)
+    for stage, call in (("mesh_2d", lambda: gmsh.model.mesh.generate(2)),
+                        ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
+                        ("optimize", lambda: _optimize(gmsh, spec)),
+                        ("order", lambda: _order(gmsh, spec))):
+        clock = time.perf_counter()
+        call()
+        timings[stage] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    extracted = extract(gmsh, model.volume_particle, phase_of_volume, model.face_surfaces)
+    quality = _quality(gmsh, extracted.volume_tags)
+    msh = _native_files(gmsh, extracted, spec)
+    timings["extract"] = time.perf_counter() - clock
+    result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
+    result.report.update({"element_size": size, "n_nodes": int(extracted.points.shape[0]),
+                          "n_elements": int(extracted.volume_cells.shape[0]),
+                          "quality": quality, "effects": prepared.report,
+                          "n_solids_with_images": model.n_images})
+    return result
+
+
+def _optimize(gmsh: Any, spec: MeshSpec) -> None:
+    if spec.optimizer == "default":
+        gmsh.model.mesh.optimize("")
+    elif spec.optimizer == "netgen":
+        gmsh.model.mesh.optimize("Netgen")
+
+
+def _order(gmsh: Any, spec: MeshSpec) -> None:
+    if spec.order == 2:
+        gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
+        gmsh.model.mesh.setOrder(2)
+
+
+def _native_files(gmsh: Any, extracted: Extracted, spec: MeshSpec) -> dict[str, bytes]:
+    """MSH files written by gmsh itself (physical groups, periodic nodes, element data)."""
+    import os
+    import tempfile
+
+    wanted = [f for f in spec.formats if f in ("msh", "msh22")]
+    if not wanted:
+        return {}
+    views = []
+    for name, values in (("phase", extracted.phase), ("particle", extracted.particle)):
+        view = gmsh.view.add(name)
+        gmsh.view.addModelData(view, 0, "rve", "ElementData", extracted.volume_tags.tolist(),
+                               values.astype(float).reshape(-1, 1).tolist())
+        views.append(view)
+    out = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for fmt in wanted:
+            path = os.path.join(folder, "mesh.msh")
+            gmsh.option.setNumber("Mesh.MshFileVersion", 4.1 if fmt == "msh" else 2.2)
+            gmsh.option.setNumber("PostProcessing.SaveMesh", 0)
+            gmsh.write(path)
+            for view in views:
+                gmsh.view.write(view, path, append=True)
+            with open(path, "rb") as handle:
+                out[fmt] = handle.read()
+    return out

@@ -1,0 +1,137 @@
+"""The scene's ``[mesh]`` table: element size, order, algorithm, contact effect, formats.
+
+Parsed with the same validator as the rest of the scene, so every error names
+its entry (``mesh.neck_radius``). Importing this module loads no mesher.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from rvegen.errors import SceneError
+
+__all__ = ["MeshSpec", "parse_mesh", "FORMATS", "ALGORITHMS", "CONTACTS"]
+
+#: output formats; "msh" is gmsh MSH 4.1, "msh22" the older MSH 2.2
+FORMATS = ("msh", "msh22", "vtu", "xdmf", "inp")
+#: gmsh's Mesh.Algorithm3D codes
+ALGORITHMS = {"delaunay": 1, "frontal": 4, "hxt": 10}
+CONTACTS = ("neck", "gap")
+OPTIMIZERS = ("default", "netgen", "none")
+
+
+@dataclass(frozen=True)
+class MeshSpec:
+    """How to mesh a packing; see ``docs/scene.md``, section ``[mesh]``.
+
+    Attributes
+    ----------
+    size, relative_size
+        Element size: absolute, or as a fraction of the smallest particle
+        radius (exactly one applies; default ``relative_size = 0.5``).
+    min_size_ratio
+        Smallest element size as a fraction of the element size.
+    contact_refinement
+        Element size near contacts (necks, gaps) as a fraction of the element size.
+    order
+        Element order, 1 or 2.
+    algorithm
+        3-D algorithm: ``"hxt"``, ``"delaunay"`` or ``"frontal"``.
+    optimizer
+        ``"default"`` (gmsh's tetrahedral optimiser), ``"netgen"`` or ``"none"``.
+    threads
+        Threads gmsh may use.
+    formats
+        Output formats (``msh``, ``msh22``, ``vtu``, ``xdmf``, ``inp``).
+    contacts
+        ``None`` (contacts left as they are), ``"neck"`` or ``"gap"``.
+    neck_radius
+        Neck radius as a fraction of the smaller radius of the pair.
+    gap
+        Opened gap as a fraction of the smaller radius of the pair.
+    contact_tolerance
+        A pair is in contact when its surface gap is at most this fraction of
+        the smaller radius.
+    face_tolerance
+        A particle whose extent comes within this fraction of its radius of a
+        box face counts as tangent to it; the cut is moved away.
+    """
+
+    size: float | None = None
+    relative_size: float | None = 0.5
+    min_size_ratio: float = 0.2
+    contact_refinement: float = 1.0
+    order: int = 1
+    algorithm: str = "hxt"
+    optimizer: str = "default"
+    threads: int = 1
+    formats: tuple[str, ...] = ("msh", "vtu")
+    contacts: str | None = None
+    neck_radius: float = 0.2
+    gap: float = 0.02
+    contact_tolerance: float = 0.01
+    face_tolerance: float = 0.02
+
+    def element_size(self, smallest_radius: float) -> float:
+        """The absolute element size for a packing whose smallest radius is given."""
+        if self.size is not None:
+            return self.size
+        return float(self.relative_size or 0.5) * smallest_radius
+
+
+def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
+    """Validate a ``[mesh]`` table."""
+    from rvegen.scene import _Table
+
+    table = _Table(data, path)
+    size = table.number("size", None, positive=True)
+    relative = table.number("relative_size", None, positive=True)
+    if size is not None and relative is not None:
+        raise SceneError(f"{path}.relative_size", "either size or relative_size, not both")
+    contacts = table.get("contacts")
+    if contacts is not None and contacts not in CONTACTS:
+        raise SceneError(table.entry("contacts"), "'neck' or 'gap' (or no entry)", contacts)
+    for key, needs in (("neck_radius", "neck"), ("gap", "gap")):
+        if table.has(key) and contacts != needs:
+            raise SceneError(table.entry(key), f"no {key} unless contacts = '{needs}'",
+                             table.get(key))
+    neck_radius = table.number("neck_radius", 0.2, positive=True)
+    if neck_radius >= 1.0:
+        raise SceneError(table.entry("neck_radius"), "a fraction of the smaller radius below 1",
+                         neck_radius)
+    gap = table.number("gap", 0.02, positive=True)
+    if gap >= 1.0:
+        raise SceneError(table.entry("gap"), "a fraction of the smaller radius below 1", gap)
+    order = table.integer("order", 1, minimum=1)
+    if order > 2:
+        raise SceneError(table.entry("order"), "1 or 2", order)
+    formats = table.get("formats", ["msh", "vtu"])
+    if (not isinstance(formats, list) or not formats
+            or any(f not in FORMATS for f in formats)):
+        raise SceneError(table.entry("formats"), f"a list drawn from {list(FORMATS)}", formats)
+    spec = MeshSpec(
+        size=size,
+        relative_size=None if size is not None else (relative or 0.5),
+        min_size_ratio=_fraction(table, "min_size_ratio", 0.2),
+        contact_refinement=_fraction(table, "contact_refinement", 1.0),
+        order=order,
+        algorithm=table.choice("algorithm", tuple(ALGORITHMS), "hxt"),
+        optimizer=table.choice("optimizer", OPTIMIZERS, "default"),
+        threads=table.integer("threads", 1, minimum=1),
+        formats=tuple(dict.fromkeys(formats)),
+        contacts=contacts,
+        neck_radius=neck_radius,
+        gap=gap,
+        contact_tolerance=table.number("contact_tolerance", 0.01, minimum=0.0),
+        face_tolerance=table.number("face_tolerance", 0.02, minimum=0.0),
+    )
+    table.finish()
+    return spec
+
+
+def _fraction(table: Any, key: str, default: float) -> float:
+    value = table.number(key, default, positive=True)
+    if value > 1.0:
+        raise SceneError(table.entry(key), "a fraction in (0, 1]", value)
+    return value
