@@ -5,14 +5,13 @@ each only in the way the ``[mesh]`` table asks, and every change is reported:
 
 - **Contacts.** ``contacts = "gap"`` shrinks every particle about its centre
   by the factor ``1 - gap/2``, so a touching pair opens to at least ``gap``
-  times its smaller radius. ``contacts = "neck"`` joins every sphere pair
-  whose gap is at most ``contact_tolerance`` times the smaller radius with a
-  neck of radius ``neck_radius`` times the smaller radius: each sphere gets a
-  cylindrical stub along the line of centres, ending on the plane that divides
-  the gap (the tangent plane for touching spheres), and the two stubs meet on a
-  shared disk, which is the interface of the two particles. A sphere touching
-  the floor gets a flat contact disk of the neck radius. With no ``contacts``
-  entry, contacts are left as they are.
+  times its smaller radius. ``contacts = "neck"`` models sintering necks by
+  overlap: every sphere grows about its centre by ``sqrt(1 + f^2)`` (``f`` the
+  ``neck_radius``), and every pair that then overlaps is cut on its radical
+  plane, so the two particles share a flat disk (radius ``f r`` for touching
+  equal spheres) and the matrix meets it at a finite angle. A sphere that
+  touched the floor is cut by it in a disk of the same radius. With no
+  ``contacts`` entry, contacts are left as they are.
 - **Tangency with the box.** A particle whose extent comes within
   ``face_tolerance`` of its radius of a face is tangent to it. The cut moves
   first: the periodic window is offset (the layout is periodic, so any window
@@ -84,22 +83,33 @@ def _contact_pairs(packing: Packing, tolerance: float) -> tuple[NDArray[np.int64
     return np.c_[first[close], second[close]], separation[close]
 
 
-def _necks(packing: Packing, pairs: NDArray[np.int64], separation: NDArray,
-           fraction: float) -> list[Neck]:
+def _necks(packing: Packing, fraction: float) -> list[Neck]:
+    """Grow the spheres by ``sqrt(1 + f^2)`` and cut every overlapping pair on its radical plane.
+
+    Two touching spheres of radius ``r`` then share a flat disk of radius
+    ``f r`` (the neck); unequal spheres a disk of nearly ``f`` times the
+    smaller radius. The spheres' surfaces meet the disk at a finite angle, so
+    no thin wedge of matrix is left at the neck.
+    """
     if not packing.is_spheres:
         raise InputError("contacts = 'neck' needs a sphere packing; use contacts = 'gap' for "
                          "ellipsoids and cones")
+    packing.dims *= np.sqrt(1.0 + fraction**2)
     r = packing.radius
+    reach = 2.0 * float(r.max(initial=0.0))
+    first, second, separation = neighbour_pairs(packing.center, packing.box, packing.periodic,
+                                                reach)
     necks = []
-    for (i, j), sep in zip(pairs, separation):
-        # sep points from j's image to i; the axis runs from i to j
+    for i, j, sep in zip(first, second, separation):
         distance = float(np.linalg.norm(sep))
-        axis = -sep / distance
-        gap = distance - r[i] - r[j]
-        to_plane = r[i] + gap * r[i] / (r[i] + r[j])
+        if i == j or distance >= r[i] + r[j]:
+            continue
+        axis = -sep / distance  # from i towards j's nearest image
+        to_plane = (distance**2 + r[i] ** 2 - r[j] ** 2) / (2.0 * distance)
+        disk = float(np.sqrt(max(0.0, r[i] ** 2 - to_plane**2)))
         image = packing.center[i] - sep
-        necks.append(Neck(int(i), int(j), packing.center[i] + to_plane * axis, axis,
-                          fraction * float(min(r[i], r[j])), packing.center[j] - image))
+        necks.append(Neck(int(i), int(j), packing.center[i] + to_plane * axis, axis, disk,
+                          packing.center[j] - image))
     return necks
 
 
@@ -163,12 +173,9 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
             moved["xyz"[axis] + "_window_offset"] = offset
             continue
         floor = lo - box[0, axis]
-        resting = np.abs(floor) <= 1e-6 * scale
-        if axis == 2 and spec.contacts == "neck" and np.any(resting):
-            a = spec.neck_radius * r_min
-            box[0, axis] += r_min - np.sqrt(r_min**2 - a**2)  # floor contacts become discs
-            moved["floor_raised_for_necks"] = float(box[0, axis])
-        elif np.any(np.abs(floor) < tol * scale):
+        if axis == 2 and spec.contacts == "neck":
+            floor = np.where(_on_floor_after_growth(bodies, box, spec), np.inf, floor)
+        if np.any(np.abs(floor) < tol * scale):
             box[0, axis] -= _away(floor, scale, tol)
             moved["xyz"[axis] + "min_moved_to"] = float(box[0, axis])
         top = box[1, axis] - hi
@@ -177,6 +184,13 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
             moved["xyz"[axis] + "max_moved_to"] = float(box[1, axis])
     report["cuts"] = moved
     return box
+
+
+def _on_floor_after_growth(bodies: Packing, box: NDArray, spec: MeshSpec) -> NDArray:
+    """Spheres that touched the floor before growing for necks: the floor cuts them in a disk."""
+    grown = np.sqrt(1.0 + spec.neck_radius**2)
+    before = bodies.center[:, 2] - bodies.dims[:, 0] / grown - box[0, 2]
+    return np.abs(before) <= 1e-6 * bodies.dims[:, 0]
 
 
 def _away(distance: NDArray, scale: NDArray, tol: float) -> float:
@@ -263,19 +277,14 @@ def prepare(packing: Packing, spec: MeshSpec) -> Prepared:
         bodies.dims *= 1.0 - 0.5 * spec.gap
         report["scale"] = 1.0 - 0.5 * spec.gap
     elif spec.contacts == "neck":
-        necks = _necks(bodies, pairs, separation, spec.neck_radius)
+        necks = _necks(bodies, spec.neck_radius)
     report["n_contacts"] = int(len(pairs))
     box = _move_cuts(bodies, packing.box, spec, report, necks)
     necks = _resize_tangent_necks(necks, box, bodies.periodic, spec, report)
     floor_discs: list[int] = []
-    if spec.contacts == "neck" and "floor_raised_for_necks" in report["cuts"]:  # type: ignore[operator]
-        lo, _ = _extents(bodies, 2)
-        floor_discs = [int(k) for k in np.flatnonzero(np.abs(lo - packing.box[0, 2])
-                                                      <= 1e-6 * inradius(bodies))]
-    _shrink_tangent(bodies, box, spec, set(floor_discs), report)
     if spec.contacts == "neck":
-        necks = [n for n in necks if n.radius < 0.999 * min(bodies.radius[n.first],
-                                                             bodies.radius[n.second])]
+        floor_discs = [int(k) for k in np.flatnonzero(_on_floor_after_growth(bodies, box, spec))]
+    _shrink_tangent(bodies, box, spec, set(floor_discs), report)
     report["n_necks"] = len(necks)
     report["floor_discs"] = len(floor_discs)
     return Prepared(bodies, box, necks, floor_discs, pairs, report)

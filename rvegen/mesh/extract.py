@@ -32,6 +32,7 @@ class Extracted:
     surface_phase: NDArray[np.int64]
     surface_other: NDArray[np.int64]
     surface_face: NDArray[np.int64]
+    surface_tags: NDArray[np.int64]
 
     def volume_mesh(self, with_sets: bool = False, names: list[str] | None = None) -> Any:
         """The volume mesh as a ``meshio.Mesh`` (cell sets per phase for Abaqus)."""
@@ -45,6 +46,20 @@ class Extracted:
                 label = labels[phase] if phase < len(labels) else f"phase_{phase}"
                 mesh.cell_sets[label.replace(" ", "_")] = [np.flatnonzero(self.phase == phase)]
         return mesh
+
+    def gmsh_mesh(self) -> Any:
+        """Volume cells with gmsh's tags, for MSH 2.2 written by meshio.
+
+        ``gmsh:physical`` is ``phase + 1`` and ``gmsh:geometrical`` is
+        ``particle + 2`` (1 for the matrix); ``phase`` and ``particle`` are
+        element data. (meshio cannot write element data on mixed blocks in MSH
+        2.2, so the box-face triangles are in ``mesh.msh`` and ``surface.*``.)
+        """
+        import meshio
+
+        return meshio.Mesh(self.points, [(self.volume_type, self.volume_cells)], cell_data={
+            "phase": [self.phase], "particle": [self.particle],
+            "gmsh:physical": [self.phase + 1], "gmsh:geometrical": [self.particle + 2]})
 
     def surface_mesh(self) -> Any:
         """Every interface and box face as triangles tagged with their particle."""
@@ -92,7 +107,8 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
         particles.append(np.full(len(etags), volume_particle[volume], dtype=np.int64))
     face_of = {s: k for k, name in enumerate(("xmin", "xmax", "ymin", "ymax", "zmin", "zmax"))
                for s in face_surfaces.get(name, [])}
-    sblocks, sparticle, sphase, sother, sface, surface_type = [], [], [], [], [], "triangle"
+    sblocks, sparticle, sphase, sother, sface, stags = [], [], [], [], [], []
+    surface_type = "triangle"
     for _, surface in gmsh.model.getEntities(2):
         name, cells, etags = _elements(gmsh, 2, surface, _SURFACE_TYPES)
         if not name:
@@ -107,6 +123,7 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
         sother.append(np.full(len(etags), owners[1], dtype=np.int64))
         sphase.append(np.full(len(etags), phase, dtype=np.int64))
         sface.append(np.full(len(etags), face_of.get(surface, -1), dtype=np.int64))
+        stags.append(etags)
     cat = np.concatenate
     volume_cells, surface_cells = cat(blocks), cat(sblocks)
     used = np.unique(volume_cells)  # drop free points (size-field attractors)
@@ -115,4 +132,4 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
     return Extracted(points[used], node_tags[used], volume_type, renumber[volume_cells],
                      cat(tags), cat(phases), cat(particles), surface_type,
                      renumber[surface_cells], cat(sparticle), cat(sphase), cat(sother),
-                     cat(sface))
+                     cat(sface), cat(stags))

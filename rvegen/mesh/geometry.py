@@ -71,19 +71,20 @@ def _solid(occ: Any, kind: int, center, rotation, dims) -> int:
     return tag
 
 
-def _with_necks(occ: Any, tag: int, center, stubs: list[tuple[NDArray, float]]) -> int:
-    """Fuse a sphere with cylindrical stubs from its centre to each neck disk."""
-    if not stubs:
+def _with_necks(occ: Any, tag: int, center, radius: float,
+                cuts: list[tuple[NDArray, NDArray]]) -> int:
+    """Cut a grown sphere flat on the radical plane of each neck (plane point, outward axis)."""
+    if not cuts:
         return tag
     tools = []
-    for plane, radius in stubs:
-        d = np.asarray(center) - plane
-        tools.append((3, occ.addCylinder(*(float(v) for v in plane), *(float(v) for v in d),
-                                         float(radius))))
-    fused, _ = occ.fuse([(3, tag)], tools)
-    if len(fused) != 1:
-        raise RuntimeError(f"fusing a sphere with its necks gave {len(fused)} solids")
-    return fused[0][1]
+    for plane, axis in cuts:
+        cap = 1.01 * radius
+        tools.append((3, occ.addCylinder(*(float(v) for v in plane),
+                                         *(float(v) for v in axis * cap), cap)))
+    cut, _ = occ.cut([(3, tag)], tools)
+    if len(cut) != 1:
+        raise RuntimeError(f"cutting a sphere on its neck planes gave {len(cut)} solids")
+    return cut[0][1]
 
 
 def _image_shifts(lo: NDArray, hi: NDArray, box: NDArray, periodic: NDArray) -> list[NDArray]:
@@ -102,14 +103,11 @@ def _image_shifts(lo: NDArray, hi: NDArray, box: NDArray, periodic: NDArray) -> 
 
 def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]], dict[int, int]]:
     bodies = prepared.bodies
-    stubs: dict[int, list[tuple[NDArray, float]]] = {}
+    cuts: dict[int, list[tuple[NDArray, NDArray]]] = {}
     for neck in prepared.necks:
-        stubs.setdefault(neck.first, []).append((neck.plane, neck.radius))
-        stubs.setdefault(neck.second, []).append((neck.plane + neck.shift, neck.radius))
+        cuts.setdefault(neck.first, []).append((neck.plane, neck.axis))
+        cuts.setdefault(neck.second, []).append((neck.plane + neck.shift, -neck.axis))
     reach = bounding_radius(bodies)
-    for neck in prepared.necks:  # a stub's rim reaches sqrt(r^2 + a^2) from the centre
-        for k in (neck.first, neck.second):
-            reach[k] = max(reach[k], float(np.hypot(bodies.dims[k, 0], neck.radius)))
     tools, owner = [], {}
     for k in range(bodies.n):
         lo = bodies.center[k] - reach[k] * (1 + 1e-9)
@@ -119,7 +117,8 @@ def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]
             continue
         base = _solid(occ, int(bodies.kind[k]), bodies.center[k], bodies.rotation[k],
                       bodies.dims[k])
-        base = _with_necks(occ, base, bodies.center[k], stubs.get(k, []))
+        base = _with_necks(occ, base, bodies.center[k], float(bodies.dims[k, 0]),
+                           cuts.get(k, []))
         copies = [base] + [occ.copy([(3, base)])[0][1] for _ in shifts[1:]]
         for tag, shift in zip(copies, shifts):
             if np.any(shift):

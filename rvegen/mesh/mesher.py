@@ -51,6 +51,59 @@ def _contact_points(prepared: Prepared, spec: MeshSpec) -> np.ndarray:
     return np.zeros((0, 3))
 
 
+def _neck_circles(prepared: Prepared) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
+    """The rim circle of each neck disk, with the size scale there (the disk radius)."""
+    bodies = prepared.bodies
+    out = []
+    for neck in prepared.necks:
+        out.append((neck.plane, neck.axis, neck.radius, neck.radius))
+    return out
+
+
+def _neck_fields(gmsh: Any, prepared: Prepared, size: float, refinement: float) -> float:
+    """Refine along the neck circles, where a thin wedge of matrix meets each neck.
+
+    Returns the smallest size imposed. Distance/Threshold fields on existing
+    curves: no entities are added, so periodic constraints stay intact.
+    """
+    box = prepared.box
+    length = box[1] - box[0]
+    curves: set[int] = set()
+    finest = size
+    for centre, axis, radius, wedge in _neck_circles(prepared):
+        half = radius * np.sqrt(np.maximum(0.0, 1.0 - axis**2)) + 1e-6 * radius
+        finest = min(finest, max(refinement * wedge, 0.05 * size))
+        for shift in _periodic_copies(centre, half, box, prepared.bodies.periodic, length):
+            lo, hi = centre - half + shift, centre + half + shift
+            curves.update(t for _, t in gmsh.model.getEntitiesInBoundingBox(*lo, *hi, 1))
+    if not curves:
+        return size
+    distance = gmsh.model.mesh.field.add("Distance")
+    gmsh.model.mesh.field.setNumbers(distance, "CurvesList", sorted(curves))
+    gmsh.model.mesh.field.setNumber(distance, "Sampling", 24)
+    threshold = gmsh.model.mesh.field.add("Threshold")
+    gmsh.model.mesh.field.setNumber(threshold, "InField", distance)
+    gmsh.model.mesh.field.setNumber(threshold, "SizeMin", finest)
+    gmsh.model.mesh.field.setNumber(threshold, "SizeMax", size)
+    gmsh.model.mesh.field.setNumber(threshold, "DistMin", finest)
+    gmsh.model.mesh.field.setNumber(threshold, "DistMax", finest + size)
+    gmsh.model.mesh.field.setAsBackgroundMesh(threshold)
+    return finest
+
+
+def _periodic_copies(centre, half, box, periodic, length) -> list[np.ndarray]:
+    shifts = [np.zeros(3)]
+    for axis in np.flatnonzero(periodic):
+        extra = []
+        for shift in shifts:
+            if centre[axis] - half[axis] < box[0, axis]:
+                extra.append(shift + length[axis] * np.eye(3)[axis])
+            if centre[axis] + half[axis] > box[1, axis]:
+                extra.append(shift - length[axis] * np.eye(3)[axis])
+        shifts += extra
+    return shifts
+
+
 def _size_fields(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float) -> None:
     """Finer elements where particles meet: at neck disks and across opened gaps.
 
@@ -148,10 +201,14 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
     clock = time.perf_counter()
     model = build_model(gmsh, prepared)
     timings["geometry"] = time.perf_counter() - clock
-    _size_fields(gmsh, prepared, spec, size)  # adds points: before any mesh constraint
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
     set_periodic(gmsh, model, prepared.box)
     _options(gmsh, spec, size, r_min)
+    if prepared.necks and spec.contact_refinement < 1.0:
+        finest = _neck_fields(gmsh, prepared, size, spec.contact_refinement)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
+    elif not prepared.necks:
+        _size_fields(gmsh, prepared, spec, size)
     for stage, call in (("mesh_2d", lambda: gmsh.model.mesh.generate(2)),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
@@ -186,24 +243,42 @@ def _order(gmsh: Any, spec: MeshSpec) -> None:
 
 
 def _native_files(gmsh: Any, extracted: Extracted, spec: MeshSpec) -> dict[str, bytes]:
-    """MSH files written by gmsh itself (physical groups, periodic nodes, element data)."""
+    """MSH 4.1 written by gmsh itself: physical groups, periodic nodes, and ``phase`` and
+    ``particle`` as element data on every saved element."""
     import os
     import tempfile
 
-    wanted = [f for f in spec.formats if f in ("msh", "msh22")]
+    wanted = [f for f in spec.formats if f == "msh"]
     if not wanted:
         return {}
+    # element data for every saved element, in the file's order (meshio reads it by position)
+    saved = [t for dim in (2, 3) for _, group in gmsh.model.getPhysicalGroups(dim)
+             for t in gmsh.model.getEntitiesForPhysicalGroup(dim, group)]
+    order = []
+    for dim in (2, 3):
+        for tag in sorted({t for d, g in gmsh.model.getPhysicalGroups(dim)
+                           for t in gmsh.model.getEntitiesForPhysicalGroup(d, g)}):
+            for etags in gmsh.model.mesh.getElements(dim, tag)[1]:
+                order.append(np.asarray(etags, dtype=np.int64))
+    del saved
+    tags = np.concatenate(order)
+    all_tags = np.concatenate([extracted.surface_tags, extracted.volume_tags])
+    position = np.argsort(all_tags)
+    where = position[np.searchsorted(all_tags, tags, sorter=position)]
     views = []
-    for name, values in (("phase", extracted.phase), ("particle", extracted.particle)):
+    for name, surface_values, volume_values in (
+            ("phase", extracted.surface_phase, extracted.phase),
+            ("particle", extracted.surface_particle, extracted.particle)):
+        values = np.concatenate([surface_values, volume_values])[where]
         view = gmsh.view.add(name)
-        gmsh.view.addModelData(view, 0, "rve", "ElementData", extracted.volume_tags.tolist(),
-                               values.astype(float).reshape(-1, 1).tolist())
+        gmsh.view.addHomogeneousModelData(view, 0, "rve", "ElementData", tags,
+                                          values.astype(float))
         views.append(view)
     out = {}
     with tempfile.TemporaryDirectory() as folder:
         for fmt in wanted:
             path = os.path.join(folder, "mesh.msh")
-            gmsh.option.setNumber("Mesh.MshFileVersion", 4.1 if fmt == "msh" else 2.2)
+            gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
             gmsh.option.setNumber("PostProcessing.SaveMesh", 0)
             gmsh.write(path)
             for view in views:
