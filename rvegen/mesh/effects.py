@@ -288,3 +288,35 @@ def prepare(packing: Packing, spec: MeshSpec) -> Prepared:
     report["n_necks"] = len(necks)
     report["floor_discs"] = len(floor_discs)
     return Prepared(bodies, box, necks, floor_discs, pairs, report)
+
+
+def _cap(radius: NDArray, height: NDArray) -> NDArray:
+    height = np.clip(height, 0.0, 2.0 * radius)
+    return np.pi * height**2 * (3.0 * radius - height) / 3.0
+
+
+def analytic_phase_volumes(prepared: Prepared) -> dict[str, float] | None:
+    """Exact volume of each phase inside the box, from formulas (spheres only).
+
+    Each sphere counts in the slab between the box's z planes (spheres cut by
+    the floor or top plane in part; x and y are periodic or the spheres lie
+    inside); a neck removes from each sphere the cap beyond its radical plane.
+    Independent of the CAD model, so the two can check each other.
+    """
+    from rvegen.analysis import sphere_volume_in_slab
+
+    bodies = prepared.bodies
+    if not bodies.is_spheres or not np.all(bodies.periodic[:2]):
+        return None
+    r = bodies.radius
+    volume = sphere_volume_in_slab(bodies.center[:, 2], r, prepared.box[0, 2], prepared.box[1, 2])
+    for neck in prepared.necks:
+        for k, point in ((neck.first, neck.plane), (neck.second, neck.plane + neck.shift)):
+            distance = float(np.linalg.norm(point - bodies.center[k]))
+            volume[k] -= float(_cap(np.array(r[k]), np.array(r[k] - distance)))
+    out: dict[str, float] = {}
+    for phase in np.unique(bodies.phase):
+        out[str(int(phase) + 1)] = float(volume[bodies.phase == phase].sum())
+    total = float(np.prod(prepared.box[1] - prepared.box[0]))
+    out["0"] = total - sum(out.values())
+    return out

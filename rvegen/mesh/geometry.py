@@ -181,9 +181,9 @@ def build_model(gmsh: Any, prepared: Prepared) -> Model:
     for (_, tool), pieces in zip(tools, children[1:]):
         for _, volume in pieces:
             model.volume_particle.setdefault(volume, owner[tool])
+    inside = {volume for _, volume in children[0]}  # the pieces of the box itself
     for _, volume in gmsh.model.getEntities(3):
-        com = np.array(occ.getCenterOfMass(3, volume))
-        if np.any(com < box[0]) or np.any(com > box[1]):
+        if volume not in inside:
             occ.remove([(3, volume)], recursive=True)
             model.volume_particle.pop(volume, None)
     occ.synchronize()

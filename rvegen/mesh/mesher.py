@@ -222,11 +222,47 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
     msh = _native_files(gmsh, extracted, spec)
     timings["extract"] = time.perf_counter() - clock
     result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
-    result.report.update({"element_size": size, "n_nodes": int(extracted.points.shape[0]),
+    result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min))
+    result.report.update({"element_size": size, "order": spec.order,
+                          "n_nodes": int(extracted.points.shape[0]),
                           "n_elements": int(extracted.volume_cells.shape[0]),
+                          "elements_per_phase": {str(int(p)): int(np.sum(extracted.phase == p))
+                                                 for p in np.unique(extracted.phase)},
                           "quality": quality, "effects": prepared.report,
                           "n_solids_with_images": model.n_images})
     return result
+
+
+def volume_tolerance(order: int, size: float, r_min: float) -> float:
+    """Bound on the relative error of a phase volume meshed at ``size``.
+
+    Straight-sided elements inscribe curved interfaces, with a volume error of
+    order ``(size / r)^2``; quadratic elements of order ``(size / r)^4``.
+    The constants are calibrated with a factor of two to spare
+    (``docs/meshing.md``).
+    """
+    ratio = size / r_min
+    return 0.5 * ratio**2 + 1e-6 if order == 1 else 0.1 * ratio**4 + 1e-6
+
+
+def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, int],
+                   spec: MeshSpec, size: float, r_min: float) -> dict[str, Any]:
+    from rvegen.analysis import sphere_volume_in_slab
+    from rvegen.mesh.effects import analytic_phase_volumes
+
+    cad: dict[str, float] = {}
+    for volume, phase in phase_of_volume.items():
+        cad[str(phase)] = cad.get(str(phase), 0.0) + model.cad_volume[volume]
+    box_volume = float(np.prod(prepared.box[1] - prepared.box[0]))
+    fractions = {"cad": 1.0 - cad.get("0", 0.0) / box_volume}
+    analytic = analytic_phase_volumes(prepared)
+    if analytic is not None:
+        fractions["after_effects"] = 1.0 - analytic["0"] / box_volume
+    bodies = prepared.bodies
+    return {"box": prepared.box.tolist(), "periodic": bodies.periodic.tolist(),
+            "expected_phase_volumes": cad, "analytic_phase_volumes": analytic,
+            "volume_fraction": fractions,
+            "volume_tolerance": volume_tolerance(spec.order, size, r_min)}
 
 
 def _optimize(gmsh: Any, spec: MeshSpec) -> None:
@@ -239,7 +275,35 @@ def _optimize(gmsh: Any, spec: MeshSpec) -> None:
 def _order(gmsh: Any, spec: MeshSpec) -> None:
     if spec.order == 2:
         gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
+        gmsh.option.setNumber("Mesh.HighOrderPeriodic", 1)
         gmsh.model.mesh.setOrder(2)
+        # curving the edges onto the geometry can invert elements next to curved faces
+        gmsh.model.mesh.optimize("HighOrder")
+        _enforce_periodic_nodes(gmsh)
+
+
+def _enforce_periodic_nodes(gmsh: Any) -> None:
+    """Put every periodic copy exactly at its master's position plus the translation.
+
+    The high-order optimiser moves curved-edge nodes on the periodic faces
+    independently; this restores the correspondence (a few hundredths of the
+    element size at most) after it.
+    """
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    position = dict(zip(np.asarray(tags).tolist(), np.asarray(coords).reshape(-1, 3)))
+    for _ in range(2):  # corner nodes are copies of copies
+        for dim in (2, 1, 0):
+            for _, tag in gmsh.model.getEntities(dim):
+                master, slaves, masters, affine = gmsh.model.mesh.getPeriodicNodes(
+                    dim, tag, includeHighOrderNodes=True)
+                if master == tag or not len(slaves):
+                    continue
+                shift = np.array([affine[3], affine[7], affine[11]])
+                for slave, source in zip(slaves, masters):
+                    target = position[int(source)] + shift
+                    if not np.array_equal(target, position[int(slave)]):
+                        position[int(slave)] = target
+                        gmsh.model.mesh.setNode(int(slave), target.tolist(), [])
 
 
 def _native_files(gmsh: Any, extracted: Extracted, spec: MeshSpec) -> dict[str, bytes]:

@@ -1,0 +1,194 @@
+"""Independent certificate of an RVE mesh, from the mesh file alone (read with meshio).
+
+Checks, each separate from the mesher's own bookkeeping:
+
+- ``positive_volumes``: no inverted or zero-volume tetrahedron (signed volume
+  of the corner tetrahedron, also for quadratic elements);
+- ``box_volume``: the elements fill the box exactly (flat faces, so to
+  rounding), which rules out holes and overlaps;
+- ``conformity``: every element face is shared by exactly two elements, or
+  lies on a box face; so inclusions and matrix share their interfaces node
+  for node;
+- ``periodic``: every node on a periodic face has its partner on the opposite
+  face within ``1e-9`` of the box size;
+- ``phase_volumes`` (when the expected volumes are known, from ``mesh.json``):
+  the meshed volume of each phase is within the stated relative tolerance.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvegen.errors import InputError
+from rvegen.verify import Certificate
+
+__all__ = ["certify_mesh", "certify_mesh_file", "tetra_volumes", "element_volumes"]
+
+_TETRA = ("tetra", "tetra10")
+
+
+#: degree-3 rule on the reference tetrahedron (Stroud T3:3-1): barycentric points, weights
+_RULE_POINTS = np.array([[0.25, 0.25, 0.25, 0.25]] + [
+    [0.5 if i == k else 1.0 / 6.0 for i in range(4)] for k in range(4)])
+_RULE_WEIGHTS = np.array([-4.0 / 5.0] + [9.0 / 20.0] * 4) / 6.0
+#: VTK/meshio tetra10 edge nodes 4..9 join these vertices
+_EDGES = [(0, 1), (1, 2), (0, 2), (0, 3), (1, 3), (2, 3)]
+
+
+def _quadratic_jacobians(points: NDArray, cells: NDArray) -> NDArray:
+    """``det J`` of quadratic tetrahedra at the five points of the degree-3 rule."""
+    out = np.empty((len(cells), len(_RULE_POINTS)))
+    grad_l = np.array([[-1.0, -1.0, -1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])  # dL_k / dxi
+    for q, lam in enumerate(_RULE_POINTS):
+        dn = np.zeros((10, 3))
+        for i in range(4):
+            dn[i] = (4.0 * lam[i] - 1.0) * grad_l[i]
+        for e, (a, b) in enumerate(_EDGES):
+            dn[4 + e] = 4.0 * (lam[a] * grad_l[b] + lam[b] * grad_l[a])
+        jac = np.einsum("cnj,nk->cjk", points[cells], dn)
+        out[:, q] = np.linalg.det(jac)
+    return out
+
+
+def element_volumes(points: NDArray, cells: NDArray) -> tuple[NDArray, NDArray]:
+    """Volumes of linear or quadratic tetrahedra, and the smallest ``det J`` of each."""
+    if cells.shape[1] == 4:
+        volumes = tetra_volumes(points, cells)
+        return volumes, 6.0 * volumes
+    jacobians = _quadratic_jacobians(points, cells)
+    return jacobians @ _RULE_WEIGHTS, jacobians.min(axis=1)
+
+
+def _volume_cells(mesh: Any) -> tuple[NDArray[np.int64], dict[str, NDArray[np.int64]]]:
+    blocks = [(k, b) for k, b in enumerate(mesh.cells) if b.type in _TETRA]
+    if not blocks:
+        raise InputError("the mesh holds no tetrahedra")
+    cells = np.concatenate([b.data for _, b in blocks]).astype(np.int64)
+    data = {}
+    for key in ("phase", "particle"):
+        if key not in mesh.cell_data:
+            raise InputError(f"the mesh has no '{key}' cell data")
+        data[key] = np.concatenate([np.asarray(mesh.cell_data[key][k]) for k, _ in blocks]
+                                   ).astype(np.int64)
+    return cells, data
+
+
+def tetra_volumes(points: NDArray[np.float64], cells: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Signed volumes of the (corner) tetrahedra."""
+    a = points[cells[:, 1]] - points[cells[:, 0]]
+    b = points[cells[:, 2]] - points[cells[:, 0]]
+    c = points[cells[:, 3]] - points[cells[:, 0]]
+    return np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+
+
+def _conformity(points: NDArray, cells: NDArray, box: NDArray, tol: float) -> tuple[bool, dict]:
+    faces = np.concatenate([cells[:, [1, 2, 3]], cells[:, [0, 2, 3]], cells[:, [0, 1, 3]],
+                            cells[:, [0, 1, 2]]])
+    faces.sort(axis=1)
+    unique, counts = np.unique(faces, axis=0, return_counts=True)
+    single = unique[counts == 1]
+    on_box = np.zeros(len(single), dtype=bool)
+    for axis in range(3):
+        for side in (0, 1):
+            on_box |= np.all(np.abs(points[single, axis] - box[side, axis]) <= tol, axis=1)
+    bad_single = int(np.sum(~on_box))
+    over = int(np.sum(counts > 2))
+    return bad_single == 0 and over == 0, {"faces_unmatched": bad_single,
+                                          "faces_shared_by_more_than_two": over,
+                                          "boundary_faces": int(len(single))}
+
+
+def _periodic(points: NDArray, box: NDArray, periodic: NDArray, tol: float) -> tuple[bool, dict]:
+    from scipy.spatial import cKDTree
+
+    unmatched = {}
+    for axis in np.flatnonzero(periodic):
+        low = points[np.abs(points[:, axis] - box[0, axis]) <= tol]
+        high = points[np.abs(points[:, axis] - box[1, axis]) <= tol]
+        shift = np.zeros(3)
+        shift[axis] = box[1, axis] - box[0, axis]
+        if len(low) != len(high):
+            unmatched["xyz"[axis]] = abs(len(low) - len(high)) or 1
+            continue
+        if not len(low):
+            continue
+        distance, _ = cKDTree(high).query(low + shift)
+        unmatched["xyz"[axis]] = int(np.sum(distance > tol))
+    return all(v == 0 for v in unmatched.values()), {"periodic_unmatched": unmatched}
+
+
+def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_],
+                 expected_volumes: dict[str, float] | None = None,
+                 volume_tolerance: float = 0.05) -> Certificate:
+    """Certify a meshio mesh of the RVE ``box``.
+
+    ``expected_volumes`` maps a phase index (as a string) to its exact volume;
+    each meshed phase volume must be within ``volume_tolerance`` (relative).
+    """
+    box = np.asarray(box, dtype=np.float64)
+    points = np.asarray(mesh.points, dtype=np.float64)
+    cells, data = _volume_cells(mesh)
+    size = float(np.max(box[1] - box[0]))
+    tol = 1e-9 * size
+    volumes, smallest_jacobian = element_volumes(points, cells)
+    corner = cells[:, :4]
+    certificate = Certificate(ok=True)
+    certificate.details["n_elements"] = int(len(cells))
+    certificate.details["min_volume"] = float(volumes.min())
+    n_bad = int(np.sum((tetra_volumes(points, corner) <= 0) | (smallest_jacobian <= 0)))
+    certificate.checks["positive_volumes"] = n_bad == 0
+    if n_bad:
+        certificate.failures.append(f"positive_volumes: {n_bad} inverted or flat element(s)")
+    total, box_volume = float(volumes.sum()), float(np.prod(box[1] - box[0]))
+    certificate.details["volume_error"] = abs(total - box_volume) / box_volume
+    certificate.checks["box_volume"] = certificate.details["volume_error"] < 1e-9
+    if not certificate.checks["box_volume"]:
+        certificate.failures.append(f"box_volume: elements fill {total:.12g}, the box is "
+                                    f"{box_volume:.12g}")
+    ok, details = _conformity(points, corner, box, tol)
+    certificate.checks["conformity"] = ok
+    certificate.details.update(details)
+    if not ok:
+        certificate.failures.append(f"conformity: {details}")
+    ok, details = _periodic(points, box, np.asarray(periodic, dtype=bool), tol)
+    certificate.checks["periodic"] = ok
+    certificate.details.update(details)
+    if not ok:
+        certificate.failures.append(f"periodic: nodes without partner {details}")
+    phases = {str(int(p)): float(volumes[data["phase"] == p].sum()) for p in np.unique(data["phase"])}
+    certificate.details["phase_volumes"] = phases
+    if expected_volumes:
+        errors = {p: abs(phases.get(p, 0.0) - v) / v for p, v in expected_volumes.items() if v > 0}
+        certificate.details["phase_volume_errors"] = errors
+        certificate.checks["phase_volumes"] = all(e <= volume_tolerance for e in errors.values())
+        if not certificate.checks["phase_volumes"]:
+            certificate.failures.append(f"phase_volumes: relative errors {errors} exceed "
+                                        f"{volume_tolerance}")
+    certificate.ok = all(certificate.checks.values())
+    return certificate
+
+
+def certify_mesh_file(path: str | Path, report: dict[str, Any] | None = None,
+                      volume_tolerance: float | None = None) -> Certificate:
+    """Certify a mesh file; the box, periodicity and exact volumes come from ``mesh.json``."""
+    import meshio
+
+    path = Path(path)
+    if report is None:
+        report_path = path.with_name("mesh.json")
+        if not report_path.is_file():
+            raise InputError(f"'{report_path}' not found: the mesh check needs the report "
+                             "written beside the mesh")
+        report = json.loads(report_path.read_text())
+    try:
+        mesh = meshio.read(path)
+    except Exception as exc:  # meshio raises many kinds
+        raise InputError(f"cannot read mesh '{path}': {exc}") from exc
+    tolerance = volume_tolerance if volume_tolerance is not None else report["volume_tolerance"]
+    return certify_mesh(mesh, np.array(report["box"]), np.array(report["periodic"]),
+                        report.get("expected_phase_volumes"), tolerance)
