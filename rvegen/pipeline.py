@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import os
 import time
+
+import numpy as np
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,7 +21,7 @@ from rvegen.io import write_json
 from rvegen.packing import Packing
 from rvegen.scene import Scene
 
-__all__ = ["PackResult", "pack", "measure", "run"]
+__all__ = ["PackResult", "pack", "measure", "run", "mesh", "mesh_stage"]
 
 
 @dataclass
@@ -108,6 +110,54 @@ def metrics_document(scene: Scene, result: PackResult, metrics: dict[str, Any],
     return document
 
 
+def mesh(packing: Packing, spec: Any, names: list[str] | None = None) -> Any:
+    """Mesh a packing in memory (:class:`rvegen.mesh.mesher.MeshResult`)."""
+    from rvegen.mesh.mesher import mesh_packing
+
+    return mesh_packing(packing, spec, names)
+
+
+def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
+               names: list[str] | None = None) -> dict[str, Any]:
+    """Mesh, write every format and ``mesh.json``, certify what was written.
+
+    Returns the mesh report. Raises :class:`~rvegen.errors.StageError` when
+    gmsh fails (nothing is written) or when the written mesh fails its
+    certificate (the files stay for inspection).
+    """
+    from rvegen.errors import StageError
+    from rvegen.mesh.output import write_mesh
+    from rvegen.verify_mesh import certify_mesh_file
+
+    started = time.perf_counter()
+    result = mesh(packing, spec, names)
+    clock = time.perf_counter()
+    report = result.report
+    paths = write_mesh(result, out, report)
+    report["timings"]["export"] = time.perf_counter() - clock
+    check = next((paths[f"mesh.{f}"] for f in ("vtu", "msh", "xdmf", "msh22")
+                  if f"mesh.{f}" in paths), None)
+    if check is not None:
+        clock = time.perf_counter()
+        certificate = certify_mesh_file(check, report)
+        report["certificate"] = {"file": check.name, "ok": certificate.ok,
+                                 "checks": certificate.checks, "failures": certificate.failures,
+                                 "phase_volumes": certificate.details.get("phase_volumes"),
+                                 "phase_volume_errors":
+                                     certificate.details.get("phase_volume_errors")}
+        box_volume = float(np.prod(np.diff(np.array(report["box"]), axis=0)))
+        meshed_matrix = certificate.details["phase_volumes"].get("0", 0.0)
+        report["volume_fraction"]["meshed"] = 1.0 - meshed_matrix / box_volume
+        report["timings"]["check"] = time.perf_counter() - clock
+    report["files"] = sorted(p.name for p in paths.values())
+    report["seconds"] = time.perf_counter() - started
+    write_json(Path(out) / "mesh.json", report)
+    if check is not None and not report["certificate"]["ok"]:
+        raise StageError("the mesh failed its certificate: "
+                         + "; ".join(report["certificate"]["failures"]))
+    return report
+
+
 def run(scene: Scene, out: str | os.PathLike,
         progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Every stage the scene asks for; writes ``packing.npz`` and ``metrics.json`` to ``out``.
@@ -132,4 +182,17 @@ def run(scene: Scene, out: str | os.PathLike,
     write_json(out / "metrics.json", document)
     if not certificate["ok"]:
         raise StageError("the packing failed its certificate: " + "; ".join(certificate["failures"]))
+    if scene.mesh is not None:
+        report = mesh_stage(result.packing, scene.mesh, out, scene.population_names)
+        timings["mesh"] = report["seconds"]
+        document["mesh"] = _mesh_summary(report)
+        write_json(out / "metrics.json", document)
     return document
+
+
+def _mesh_summary(report: dict[str, Any]) -> dict[str, Any]:
+    """The few mesh numbers ``metrics.json`` repeats from ``mesh.json``."""
+    return {key: report[key] for key in ("n_nodes", "n_elements", "element_size", "order",
+                                         "volume_fraction", "files") if key in report} | {
+        "quality": {name: {k: v for k, v in q.items()} for name, q in report["quality"].items()},
+        "certificate_ok": report.get("certificate", {}).get("ok")}

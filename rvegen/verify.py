@@ -51,8 +51,9 @@ class Certificate:
 
     def summary(self) -> str:
         """A short report: the verdict, then one line per check with its key number."""
-        lines = [f"certificate: {'PASS' if self.ok else 'FAIL'} "
-                 f"({self.details.get('n_spheres', 0)} spheres)"]
+        what = (f"{self.details['n_elements']} elements" if "n_elements" in self.details
+                else f"{self.details.get('n_spheres', 0)} spheres")
+        lines = [f"certificate: {'PASS' if self.ok else 'FAIL'} ({what})"]
         for name, passed in self.checks.items():
             lines.append(f"  {name:<11} {'PASS' if passed else 'FAIL'}  {_key_number(name, self)}")
         return "\n".join(lines)
@@ -65,8 +66,19 @@ def _key_number(name: str, certificate: Certificate) -> str:
         return f"max overlap {d['max_overlap']:.3g} of the smaller radius{pair}"
     if name == "inside":
         return f"{d['n_outside']} outside the container {d['outside_indices']}"
-    return (f"{d['n_unstable']} unstable {d['unstable_indices']}, "
-            f"{d['n_on_floor']} on the floor")
+    if name == "stable":
+        return (f"{d['n_unstable']} unstable {d['unstable_indices']}, "
+                f"{d['n_on_floor']} on the floor")
+    mesh_lines = {
+        "positive_volumes": lambda: f"smallest element volume {d['min_volume']:.3g}",
+        "box_volume": lambda: f"relative volume error {d['volume_error']:.2g}",
+        "conformity": lambda: (f"{d['faces_unmatched']} unmatched faces, "
+                               f"{d['boundary_faces']} on the box"),
+        "periodic": lambda: f"nodes without partner {d['periodic_unmatched']}",
+        "phase_volumes": lambda: "relative errors " + ", ".join(
+            f"phase {k}: {e:.2%}" for k, e in d.get("phase_volume_errors", {}).items()),
+    }
+    return mesh_lines[name]() if name in mesh_lines else ""
 
 
 def certify(packing: Packing, **kw: object) -> Certificate:

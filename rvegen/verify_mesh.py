@@ -64,11 +64,25 @@ def element_volumes(points: NDArray, cells: NDArray) -> tuple[NDArray, NDArray]:
     return jacobians @ _RULE_WEIGHTS, jacobians.min(axis=1)
 
 
-def _volume_cells(mesh: Any) -> tuple[NDArray[np.int64], dict[str, NDArray[np.int64]]]:
+def _phase_from_sets(mesh: Any, names: list[str], blocks: list) -> None:
+    """Abaqus files carry phases as element sets named after them: make them cell data."""
+    phase = [np.full(len(mesh.cells[k].data), -1, dtype=np.int64) for k in range(len(mesh.cells))]
+    for index, name in enumerate(names):
+        for k, members in enumerate(mesh.cell_sets.get(name.replace(" ", "_"), [])):
+            if members is not None and len(members):
+                phase[k][np.asarray(members, dtype=np.int64)] = index
+    mesh.cell_data["phase"] = phase
+    mesh.cell_data["particle"] = [np.full_like(p, -1) for p in phase]
+
+
+def _volume_cells(mesh: Any, names: list[str] | None = None
+                  ) -> tuple[NDArray[np.int64], dict[str, NDArray[np.int64]]]:
     blocks = [(k, b) for k, b in enumerate(mesh.cells) if b.type in _TETRA]
     if not blocks:
         raise InputError("the mesh holds no tetrahedra")
     cells = np.concatenate([b.data for _, b in blocks]).astype(np.int64)
+    if "phase" not in mesh.cell_data and mesh.cell_sets and names:
+        _phase_from_sets(mesh, names, blocks)
     data = {}
     for key in ("phase", "particle"):
         if key not in mesh.cell_data:
@@ -124,7 +138,8 @@ def _periodic(points: NDArray, box: NDArray, periodic: NDArray, tol: float) -> t
 
 def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_],
                  expected_volumes: dict[str, float] | None = None,
-                 volume_tolerance: float = 0.05) -> Certificate:
+                 volume_tolerance: float = 0.05, phase_names: list[str] | None = None
+                 ) -> Certificate:
     """Certify a meshio mesh of the RVE ``box``.
 
     ``expected_volumes`` maps a phase index (as a string) to its exact volume;
@@ -132,7 +147,7 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     """
     box = np.asarray(box, dtype=np.float64)
     points = np.asarray(mesh.points, dtype=np.float64)
-    cells, data = _volume_cells(mesh)
+    cells, data = _volume_cells(mesh, phase_names)
     size = float(np.max(box[1] - box[0]))
     tol = 1e-9 * size
     volumes, smallest_jacobian = element_volumes(points, cells)
@@ -191,4 +206,5 @@ def certify_mesh_file(path: str | Path, report: dict[str, Any] | None = None,
         raise InputError(f"cannot read mesh '{path}': {exc}") from exc
     tolerance = volume_tolerance if volume_tolerance is not None else report["volume_tolerance"]
     return certify_mesh(mesh, np.array(report["box"]), np.array(report["periodic"]),
-                        report.get("expected_phase_volumes"), tolerance)
+                        report.get("expected_phase_volumes"), tolerance,
+                        report.get("phase_names"))

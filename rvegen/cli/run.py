@@ -28,4 +28,10 @@ def execute(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(report_line(document))
         print(f"wrote {args.out}/packing.npz and {args.out}/metrics.json")
+        if "mesh" in document:
+            mesh = document["mesh"]
+            print(f"mesh: {mesh['n_elements']} elements, volume fraction "
+                  f"{mesh['volume_fraction'].get('meshed', float('nan')):.4f} meshed / "
+                  f"{mesh['volume_fraction']['cad']:.4f} exact, certificate "
+                  f"{'PASS' if mesh['certificate_ok'] else 'FAIL'}; " + ", ".join(mesh["files"]))
     return 0

@@ -224,6 +224,7 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
     result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
     result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min))
     result.report.update({"element_size": size, "order": spec.order,
+                          "phase_names": ["matrix", *names],
                           "n_nodes": int(extracted.points.shape[0]),
                           "n_elements": int(extracted.volume_cells.shape[0]),
                           "elements_per_phase": {str(int(p)): int(np.sum(extracted.phase == p))
@@ -277,9 +278,38 @@ def _order(gmsh: Any, spec: MeshSpec) -> None:
         gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
         gmsh.option.setNumber("Mesh.HighOrderPeriodic", 1)
         gmsh.model.mesh.setOrder(2)
-        # curving the edges onto the geometry can invert elements next to curved faces
-        gmsh.model.mesh.optimize("HighOrder")
+        # curving edges onto the geometry can invert elements next to curved faces:
+        # gmsh's elastic analogy untangles most; any left fall back to straight edges
+        gmsh.model.mesh.optimize("HighOrderElastic")
+        for _ in range(3):
+            if not _straighten_invalid(gmsh):
+                break
         _enforce_periodic_nodes(gmsh)
+
+
+def _straighten_invalid(gmsh: Any) -> int:
+    """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian to the
+    midpoints of their edges; returns how many elements were straightened."""
+    types, tags, nodes = gmsh.model.mesh.getElements(3)
+    count = 0
+    for etype, etags, enodes in zip(types, tags, nodes):
+        if etype != 11:
+            continue
+        jac = np.asarray(gmsh.model.mesh.getElementQualities(etags, "minDetJac"))
+        bad = np.flatnonzero(jac <= 0)
+        if not bad.size:
+            continue
+        connectivity = np.asarray(enodes, dtype=np.int64).reshape(-1, 10)[bad]
+        node_tags, coords, _ = gmsh.model.mesh.getNodes()
+        index = {int(t): k for k, t in enumerate(node_tags)}
+        xyz = np.asarray(coords).reshape(-1, 3)
+        # gmsh tet10 edges: (0,1) (1,2) (2,0) (3,0) (3,2) (3,1)
+        for row in connectivity:
+            for node, (a, b) in zip(row[4:], ((0, 1), (1, 2), (2, 0), (3, 0), (3, 2), (3, 1))):
+                mid = 0.5 * (xyz[index[int(row[a])]] + xyz[index[int(row[b])]])
+                gmsh.model.mesh.setNode(int(node), mid.tolist(), [])
+        count += int(bad.size)
+    return count
 
 
 def _enforce_periodic_nodes(gmsh: Any) -> None:
