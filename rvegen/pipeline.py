@@ -9,12 +9,12 @@ from __future__ import annotations
 
 import os
 import time
-
-import numpy as np
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from rvegen._version import __version__
 from rvegen.io import write_json
@@ -135,7 +135,7 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
     report = result.report
     paths = write_mesh(result, out, report)
     report["timings"]["export"] = time.perf_counter() - clock
-    check = next((paths[f"mesh.{f}"] for f in ("vtu", "msh", "xdmf", "msh22")
+    check = next((paths[f"mesh.{f}"] for f in ("vtu", "msh", "xdmf", "msh22", "inp")
                   if f"mesh.{f}" in paths), None)
     if check is not None:
         clock = time.perf_counter()
@@ -146,7 +146,7 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
                                  "phase_volume_errors":
                                      certificate.details.get("phase_volume_errors")}
         box_volume = float(np.prod(np.diff(np.array(report["box"]), axis=0)))
-        meshed_matrix = certificate.details["phase_volumes"].get("0", 0.0)
+        meshed_matrix = dict(certificate.details["phase_volumes"]).get("0", 0.0)  # type: ignore[call-overload]
         report["volume_fraction"]["meshed"] = 1.0 - meshed_matrix / box_volume
         report["timings"]["check"] = time.perf_counter() - clock
     report["files"] = sorted(p.name for p in paths.values())

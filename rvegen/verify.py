@@ -76,7 +76,7 @@ def _key_number(name: str, certificate: Certificate) -> str:
                                f"{d['boundary_faces']} on the box"),
         "periodic": lambda: f"nodes without partner {d['periodic_unmatched']}",
         "phase_volumes": lambda: "relative errors " + ", ".join(
-            f"phase {k}: {e:.2%}" for k, e in d.get("phase_volume_errors", {}).items()),
+            f"phase {k}: {e:.2%}" for k, e in dict(d.get("phase_volume_errors") or {}).items()),
     }
     return mesh_lines[name]() if name in mesh_lines else ""
 

@@ -160,8 +160,9 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     if n_bad:
         certificate.failures.append(f"positive_volumes: {n_bad} inverted or flat element(s)")
     total, box_volume = float(volumes.sum()), float(np.prod(box[1] - box[0]))
-    certificate.details["volume_error"] = abs(total - box_volume) / box_volume
-    certificate.checks["box_volume"] = certificate.details["volume_error"] < 1e-9
+    volume_error = abs(total - box_volume) / box_volume
+    certificate.details["volume_error"] = volume_error
+    certificate.checks["box_volume"] = volume_error < 1e-9
     if not certificate.checks["box_volume"]:
         certificate.failures.append(f"box_volume: elements fill {total:.12g}, the box is "
                                     f"{box_volume:.12g}")

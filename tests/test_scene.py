@@ -92,8 +92,14 @@ def test_fractions_are_weights():
 
 def test_tables_of_later_versions_are_refused_clearly():
     raw = _raw()
-    raw["mesh"] = {"size": 0.3}
-    with pytest.raises(SceneError, match="'mesh'"):
+    raw["report"] = {}
+    with pytest.raises(SceneError, match="'report'"):
+        parse_scene(raw)
+    raw = _raw()
+    raw["mesh"] = {"size": 0.3, "contacts": "neck"}
+    assert parse_scene(raw).mesh.contacts == "neck"
+    raw["mesh"]["gap"] = 0.1
+    with pytest.raises(SceneError, match="'mesh.gap'"):
         parse_scene(raw)
     raw = _raw()
     raw["meshing"] = {}

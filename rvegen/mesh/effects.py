@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from rvegen.errors import InputError
 from rvegen.mesh.spec import MeshSpec
 from rvegen.neighbours import neighbour_pairs
-from rvegen.packing import SPHERE, Packing
+from rvegen.packing import Packing
 from rvegen.shapes import bounding_radius, inradius, support
 
 __all__ = ["Neck", "Prepared", "prepare"]

@@ -129,7 +129,7 @@ def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]
 
 
 def _faces(gmsh: Any, box: NDArray) -> dict[str, list[int]]:
-    eps = 1e-7 * float(np.max(box[1] - box[0]))
+    eps = 1e-7 * float(np.max(box[1] - box[0])) + 1e-6  # OCC boxes are padded by ~1e-7
     faces = {}
     for axis in range(3):
         for side, name in ((0, FACE_NAMES[2 * axis]), (1, FACE_NAMES[2 * axis + 1])):
@@ -147,7 +147,7 @@ def _periodic_pairs(gmsh: Any, faces: dict[str, list[int]], box: NDArray,
                     periodic: NDArray) -> dict[int, list[tuple[int, int]]]:
     """Match every surface on a max face with its source on the min face."""
     size = box[1] - box[0]
-    tol = 1e-6 * float(np.max(size))
+    tol = 1e-6 * float(np.max(size)) + 1e-6
     pairs: dict[int, list[tuple[int, int]]] = {}
     for axis in np.flatnonzero(periodic):
         sources = {t: np.array(gmsh.model.getBoundingBox(2, t))

@@ -53,7 +53,6 @@ def _contact_points(prepared: Prepared, spec: MeshSpec) -> np.ndarray:
 
 def _neck_circles(prepared: Prepared) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
     """The rim circle of each neck disk, with the size scale there (the disk radius)."""
-    bodies = prepared.bodies
     out = []
     for neck in prepared.necks:
         out.append((neck.plane, neck.axis, neck.radius, neck.radius))
@@ -248,7 +247,6 @@ def volume_tolerance(order: int, size: float, r_min: float) -> float:
 
 def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, int],
                    spec: MeshSpec, size: float, r_min: float) -> dict[str, Any]:
-    from rvegen.analysis import sphere_volume_in_slab
     from rvegen.mesh.effects import analytic_phase_volumes
 
     cad: dict[str, float] = {}
