@@ -59,6 +59,10 @@ class Certificate:
         return "\n".join(lines)
 
 
+def _as_dict(value: object) -> dict:
+    return value if isinstance(value, dict) else {}
+
+
 def _key_number(name: str, certificate: Certificate) -> str:
     d = certificate.details
     if name == "no_overlap":
@@ -76,7 +80,7 @@ def _key_number(name: str, certificate: Certificate) -> str:
                                f"{d['boundary_faces']} on the box"),
         "periodic": lambda: f"nodes without partner {d['periodic_unmatched']}",
         "phase_volumes": lambda: "relative errors " + ", ".join(
-            f"phase {k}: {e:.2%}" for k, e in dict(d.get("phase_volume_errors") or {}).items()),
+            f"phase {k}: {e:.2%}" for k, e in _as_dict(d.get("phase_volume_errors")).items()),
     }
     return mesh_lines[name]() if name in mesh_lines else ""
 
