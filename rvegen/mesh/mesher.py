@@ -151,11 +151,24 @@ def _options(gmsh: Any, spec: MeshSpec, size: float, r_min: float) -> None:
 
 def _quality(gmsh: Any, tags: np.ndarray) -> dict[str, dict[str, float]]:
     out = {}
-    for name in ("minSICN", "gamma"):
+    for name in ("minSICN",):
         q = np.asarray(gmsh.model.mesh.getElementQualities(tags, name))
         out[name] = {"min": float(q.min()), "p1": float(np.percentile(q, 1)),
                      "median": float(np.median(q)), "below_0.1": int(np.sum(q < 0.1))}
     return out
+
+
+def scaled_jacobian(extracted: Extracted) -> dict[str, float]:
+    """pyvista's (VTK's) scaled Jacobian of the corner tetrahedra: min, 1st percentile, median."""
+    import pyvista as pv
+
+    corners = extracted.volume_cells[:, :4]
+    cells = np.hstack([np.full((len(corners), 1), 4), corners]).ravel()
+    grid = pv.UnstructuredGrid(cells, np.full(len(corners), pv.CellType.TETRA),
+                               extracted.points)
+    values = np.asarray(grid.cell_quality("scaled_jacobian").cell_data["scaled_jacobian"])
+    return {"min": float(values.min()), "p1": float(np.percentile(values, 1)),
+            "median": float(np.median(values)), "below_0.1": int(np.sum(values < 0.1))}
 
 
 def _contacts_hint(prepared: Prepared) -> str:
@@ -217,9 +230,12 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
         timings[stage] = time.perf_counter() - clock
     clock = time.perf_counter()
     extracted = extract(gmsh, model.volume_particle, phase_of_volume, model.face_surfaces)
-    quality = _quality(gmsh, extracted.volume_tags)
     msh = _native_files(gmsh, extracted, spec)
     timings["extract"] = time.perf_counter() - clock
+    clock = time.perf_counter()
+    quality = _quality(gmsh, extracted.volume_tags)
+    quality["scaled_jacobian"] = scaled_jacobian(extracted)
+    timings["quality"] = time.perf_counter() - clock
     result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
     result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min))
     result.report.update({"element_size": size, "order": spec.order,
