@@ -22,7 +22,8 @@ def test_star_import_gives_every_public_name():
 def test_import_has_no_side_effects():
     code = ("import logging, numpy as np, sys\nbefore = np.geterr()\nimport rvegen\n"
             "assert np.geterr() == before\nassert not logging.getLogger().handlers\n"
-            "assert 'numba' not in sys.modules\nprint('ok')")
+            "heavy = {'numba', 'gmsh', 'vtk', 'pyvista', 'meshio', 'scipy'} & set(sys.modules)\n"
+            "assert not heavy, heavy\nprint('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.stdout.strip() == "ok", out.stderr
 
