@@ -104,6 +104,7 @@ def metrics_document(scene: Scene, result: PackResult, metrics: dict[str, Any],
         "rvegen_version": __version__,
         "populations": scene.population_names,
         "generator": result.stats,
+        "scene": scene.raw,
         "certificate": certificate,
         "timings": timings,
     })
@@ -182,11 +183,25 @@ def run(scene: Scene, out: str | os.PathLike,
     write_json(out / "metrics.json", document)
     if not certificate["ok"]:
         raise StageError("the packing failed its certificate: " + "; ".join(certificate["failures"]))
+    failure: StageError | None = None
     if scene.mesh is not None:
-        report = mesh_stage(result.packing, scene.mesh, out, scene.population_names)
-        timings["mesh"] = report["seconds"]
-        document["mesh"] = _mesh_summary(report)
+        try:
+            report = mesh_stage(result.packing, scene.mesh, out, scene.population_names)
+            timings["mesh"] = report["seconds"]
+            document["mesh"] = _mesh_summary(report)
+        except StageError as exc:
+            document["mesh_error"] = str(exc)
+            failure = exc
         write_json(out / "metrics.json", document)
+    if scene.report:
+        from rvegen.report import build_report
+
+        started = time.perf_counter()
+        build_report(out)
+        timings["report"] = time.perf_counter() - started
+        write_json(out / "metrics.json", document)
+    if failure is not None:
+        raise failure
     return document
 
 

@@ -29,7 +29,7 @@ __all__ = [
 
 METHODS = ("drop",)
 ROLLING = ("exact", "step")
-_NOT_YET = {"report": "the report stage"}
+_NOT_YET: dict[str, str] = {}
 
 
 @dataclass(frozen=True)
@@ -85,6 +85,7 @@ class Scene:
     raw: dict[str, Any] = field(default_factory=dict, compare=False)
     source: Path | None = None
     mesh: MeshSpec | None = None
+    report: bool = False
 
     @property
     def population_names(self) -> list[str]:
@@ -321,9 +322,9 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     for key in raw:
         if key in _NOT_YET:
             raise SceneError(key, f"no [{key}] table: {_NOT_YET[key]} is not part of this version")
-        if key not in ("container", "population", "packing", "analysis", "mesh"):
+        if key not in ("container", "population", "packing", "analysis", "mesh", "report"):
             raise SceneError(key, "one of the tables container, population, packing, analysis, "
-                             "mesh", "an unknown table")
+                             "mesh, report", "an unknown table")
     container = _container(raw)
     populations = _populations(raw)
     packing = _packing(raw)
@@ -339,7 +340,10 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
                          f"a margin below half the container height ({container.size[2] / 2:g})",
                          analysis.core_margin)
     mesh = parse_mesh(raw["mesh"]) if "mesh" in raw else None
-    return Scene(container, populations, packing, analysis, copy.deepcopy(raw), source, mesh)
+    if "report" in raw:
+        _Table(raw["report"], "report").finish()  # an empty table: make the report
+    return Scene(container, populations, packing, analysis, copy.deepcopy(raw), source, mesh,
+                 "report" in raw)
 
 
 def _parse_value(text: str) -> Any:

@@ -93,7 +93,9 @@ def test_fractions_are_weights():
 def test_tables_of_later_versions_are_refused_clearly():
     raw = _raw()
     raw["report"] = {}
-    with pytest.raises(SceneError, match="'report'"):
+    assert parse_scene(raw).report
+    raw["report"] = {"style": "dark"}
+    with pytest.raises(SceneError, match="'report.style'"):
         parse_scene(raw)
     raw = _raw()
     raw["mesh"] = {"size": 0.3, "contacts": "neck"}

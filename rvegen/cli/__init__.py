@@ -13,11 +13,11 @@ import sys
 from collections.abc import Sequence
 
 from rvegen._version import __version__
-from rvegen.cli import check, mesh, pack, run
+from rvegen.cli import check, mesh, pack, report, run
 
 __all__ = ["main"]
 
-_COMMANDS = {"run": run, "pack": pack, "mesh": mesh, "check": check}
+_COMMANDS = {"run": run, "pack": pack, "mesh": mesh, "report": report, "check": check}
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,177 @@
+"""``report.html``: the run a person would rather look at than read.
+
+Built from what the pipeline wrote (``metrics.json``, ``packing.npz``, and
+when present ``mesh.json`` and a mesh file), rendered offscreen; one HTML file
+with its PNGs beside it in ``figures/``, no JavaScript, no network. Every
+number shown carries ``data-key`` naming its entry in ``metrics.json`` (or
+``mesh.json`` for keys under ``mesh.``), so the two are checked equal.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rvegen.io import write_text
+
+__all__ = ["build_report"]
+
+QUALITY_THRESHOLD = 0.1
+
+
+def _num(key: str, value: Any, digits: int = 6) -> str:
+    text = f"{value:.{digits}g}" if isinstance(value, float) else str(value)
+    return f'<span class="n" data-key="{html.escape(key)}">{text}</span>'
+
+
+def _table(rows: list[tuple[str, str]]) -> str:
+    body = "".join(f"<tr><th>{html.escape(k)}</th><td>{v}</td></tr>" for k, v in rows)
+    return f"<table>{body}</table>"
+
+
+def _figure(name: str, caption: str) -> str:
+    return (f'<figure><img src="figures/{name}" alt="{html.escape(caption)}">'
+            f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> str:
+    from rvegen.report import figures as fig
+    from rvegen.report import views
+
+    views.packing_view(packing, figures / "packing_3d.png")
+    fig.cross_section(packing, figures / "cross_section.png")
+    fig.coordination(metrics, figures / "coordination.png")
+    fig.pair_distribution(metrics, figures / "pair_distribution.png")
+    fig.density_profile(packing, metrics, figures / "density_profile.png")
+    rows = [("particles", _num("n_particles", metrics["n_particles"])),
+            ("packing density", _num("packing_density", metrics["packing_density"])),
+            ("bulk density", _num("bulk_density", metrics["bulk_density"])),
+            ("mean coordination", _num("mean_coordination", metrics["mean_coordination"])),
+            ("contact tolerance", _num("contact_tolerance", metrics["contact_tolerance"]))]
+    for name, group in metrics["coordination_by_population"].items():
+        rows.append((f"coordination, {name}",
+                     _num(f"coordination_by_population.{name}.mean", group["mean"])))
+    cert = metrics.get("certificate", {})
+    rows.append(("certificate", "PASS" if cert.get("ok") else "FAIL"))
+    return ("<h2>Packing</h2>" + _table(rows)
+            + _figure("packing_3d.png", "the packing, coloured by population")
+            + _figure("cross_section.png", "cross-section at mid-y, from the exact geometry")
+            + _figure("coordination.png", "coordination numbers per population")
+            + _figure("pair_distribution.png", "pair distribution functions")
+            + _figure("density_profile.png", "solid fraction along z"))
+
+
+def _mesh_file(out: Path, report: dict) -> Path | None:
+    for name in ("mesh.vtu", "mesh.msh", "mesh.xdmf", "mesh.v22.msh"):
+        if (out / name).is_file():
+            return out / name
+    return None
+
+
+def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -> str:
+    import meshio
+
+    from rvegen.report import figures as fig
+    from rvegen.report import views
+    from rvegen.verify_mesh import certify_mesh_file
+
+    path = _mesh_file(out, report)
+    rows = [("elements", _num("mesh.n_elements", report["n_elements"])),
+            ("nodes", _num("mesh.n_nodes", report["n_nodes"])),
+            ("element size", _num("mesh.element_size", report["element_size"])),
+            ("order", _num("mesh.order", report["order"]))]
+    for phase, count in report["elements_per_phase"].items():
+        rows.append((f"elements, phase {phase}", _num(f"mesh.elements_per_phase.{phase}", count)))
+    for name, value in report["volume_fraction"].items():
+        rows.append((f"volume fraction ({name})", _num(f"mesh.volume_fraction.{name}", value)))
+    for measure, stats in report["quality"].items():
+        for stat in ("min", "p1", "median"):
+            rows.append((f"{measure} {stat}", _num(f"mesh.quality.{measure}.{stat}", stats[stat])))
+        if stats["below_0.1"]:
+            warnings.append(f"{stats['below_0.1']} elements have {measure} below 0.1")
+    effects = report.get("effects", {})
+    rows.append(("contact effect", html.escape(str(effects.get("contacts")))))
+    altered = len(effects.get("shrunk_for_faces", {})) + len(
+        effects.get("necks_resized_for_faces", {}))
+    if altered:
+        warnings.append(f"{altered} particles or necks were altered to clear box faces: "
+                        + json.dumps({k: effects.get(k) for k in ("shrunk_for_faces",
+                                                                  "necks_resized_for_faces")}))
+    body = "<h2>Mesh</h2>" + _table(rows)
+    if path is None:
+        return body + "<p>No mesh file to draw.</p>"
+    certificate = certify_mesh_file(path, report)
+    checks = [(name, "PASS" if ok else "FAIL") for name, ok in certificate.checks.items()]
+    if not certificate.ok:
+        warnings.extend(certificate.failures)
+    mesh = meshio.read(path)
+    views.mesh_clip_view(mesh, np.array(report["box"]), figures / "mesh_clip.png")
+    grid = views._grid(mesh)
+    quality = {"scaled Jacobian": np.asarray(grid.cell_quality("scaled_jacobian")
+                                             .cell_data["scaled_jacobian"])}
+    fig.quality_histograms(quality, grid.cell_data["phase"], report.get("phase_names", []),
+                           figures / "quality.png")
+    _, worst = views.worst_elements_view(mesh, quality["scaled Jacobian"],
+                                         figures / "worst_elements.png")
+    located = ", ".join("(" + ", ".join(f"{v:.3g}" for v in c) + ")" for c in worst[:5])
+    return (body + "<h3>Certificate</h3>" + _table(checks)
+            + _figure("mesh_clip.png", "mesh clipped at mid-y, coloured by phase")
+            + _figure("quality.png", "element quality per phase")
+            + _figure("worst_elements.png", "the 20 worst elements (red); first at "
+                      + located.split("), ")[0] + ")")
+            + f"<p>Worst elements at: {html.escape(located)}</p>")
+
+
+_STYLE = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
+table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:3px 8px;
+text-align:left}th{background:#f3f3f3;font-weight:normal}figure{display:inline-block;
+margin:0.5em;vertical-align:top}img{max-width:520px;border:1px solid #ddd}
+.warn{background:#fff3cd;border:1px solid #e0c060;padding:0.5em 1em}pre{background:#f6f6f6;
+padding:0.8em;overflow:auto}"""
+
+
+def build_report(out: str | os.PathLike) -> Path:
+    """Write ``out/report.html`` and ``out/figures/*.png`` from the files in ``out``."""
+    from rvegen.errors import InputError
+    from rvegen.packing import load_packing
+
+    out = Path(out)
+    metrics_path = out / "metrics.json"
+    if not metrics_path.is_file():
+        raise InputError(f"'{metrics_path}' not found: run 'rvegen pack' or 'rvegen run' first")
+    metrics = json.loads(metrics_path.read_text())
+    packing = load_packing(out / "packing.npz")
+    figures = out / "figures"
+    figures.mkdir(exist_ok=True)
+    warnings: list[str] = []
+    if not metrics.get("certificate", {}).get("ok", True):
+        warnings.append("packing certificate failed: " + "; ".join(
+            metrics["certificate"].get("failures", [])))
+    sections = [_packing_section(out, figures, metrics, packing)]
+    mesh_json = out / "mesh.json"
+    if metrics.get("mesh_error"):
+        warnings.append("the mesh stage failed: " + metrics["mesh_error"])
+        sections.append("<h2>Mesh</h2><p>The mesh stage failed; see the warning above.</p>")
+    elif mesh_json.is_file():
+        sections.append(_mesh_section(out, figures, json.loads(mesh_json.read_text()), warnings))
+    timings = _table([(stage, _num(f"timings.{stage}", seconds) + " s")
+                      for stage, seconds in metrics.get("timings", {}).items()])
+    run = _table([("seed", _num("seed", metrics["seed"])),
+                  ("method", html.escape(str(metrics.get("method")))),
+                  ("rvegen", html.escape(str(metrics.get("rvegen_version")))),
+                  ("populations", html.escape(", ".join(metrics.get("populations", []))))])
+    scene = metrics.get("scene")
+    scene_block = (f"<h3>Scene</h3><pre>{html.escape(json.dumps(scene, indent=1))}</pre>"
+                   if scene else "")
+    warn = ("".join(f'<p class="warn">{html.escape(w)}</p>' for w in warnings)
+            if warnings else "<p>No warnings.</p>")
+    page = (f"<!doctype html><html><head><meta charset='utf-8'><title>rvegen report</title>"
+            f"<style>{_STYLE}</style></head><body><h1>rvegen report</h1>"
+            f"<h2>Warnings</h2>{warn}<h2>Run</h2>{run}<h3>Time per stage</h3>{timings}"
+            f"{scene_block}{''.join(sections)}</body></html>")
+    return write_text(out / "report.html", page)

@@ -1,0 +1,112 @@
+"""Offscreen pyvista renders: the packing in 3-D, a clipped mesh by phase, the worst elements."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rvegen.packing import SPHERE, Packing
+
+__all__ = ["packing_view", "mesh_clip_view", "worst_elements_view"]
+
+_COLOURS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
+
+
+def _plotter(size: tuple[int, int]) -> Any:
+    import pyvista as pv
+
+    plotter = pv.Plotter(off_screen=True, window_size=list(size))
+    plotter.set_background("white")  # type: ignore[arg-type]
+    return plotter
+
+
+def _box_outline(box: np.ndarray) -> Any:
+    import pyvista as pv
+
+    return pv.Box(bounds=(box[0, 0], box[1, 0], box[0, 1], box[1, 1], box[0, 2], box[1, 2])
+                  ).outline()
+
+
+def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700)) -> Path:
+    """Spheres coloured by population, with the container (paper Figs. 5a, 6a)."""
+    import pyvista as pv
+
+    plotter = _plotter(size)
+    for phase in np.unique(packing.phase):
+        rows = np.flatnonzero((packing.phase == phase) & (packing.kind == SPHERE))
+        if not rows.size:
+            continue
+        cloud = pv.PolyData(packing.center[rows])
+        cloud["radius"] = packing.radius[rows]
+        glyphs = cloud.glyph(scale="radius", factor=2.0, geom=pv.Sphere(radius=0.5,
+                                                                         theta_resolution=16,
+                                                                         phi_resolution=12),
+                             orient=False)
+        plotter.add_mesh(glyphs, color=_COLOURS[int(phase) % len(_COLOURS)], smooth_shading=True)
+    plotter.add_mesh(_box_outline(packing.box), color="black", line_width=2)
+    plotter.camera_position = "iso"
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path
+
+
+def _grid(mesh: Any) -> Any:
+    import pyvista as pv
+
+    blocks = [b for b in mesh.cells if b.type.startswith("tetra")]
+    corners = np.concatenate([b.data[:, :4] for b in blocks])
+    cells = np.hstack([np.full((len(corners), 1), 4), corners]).ravel()
+    grid = pv.UnstructuredGrid(cells, np.full(len(corners), pv.CellType.TETRA),
+                               np.asarray(mesh.points))
+    keep = [k for k, b in enumerate(mesh.cells) if b.type.startswith("tetra")]
+    grid.cell_data["phase"] = np.concatenate([np.asarray(mesh.cell_data["phase"][k]) for k in keep])
+    return grid
+
+
+def mesh_clip_view(mesh: Any, box: np.ndarray, path: Path, size: tuple[int, int] = (700, 700)
+                   ) -> Path:
+    """The mesh clipped at mid-y, elements coloured by phase, edges shown."""
+    grid = _grid(mesh)
+    middle = 0.5 * (box[0] + box[1])
+    clipped = grid.clip(normal="y", origin=middle, crinkle=True)
+    plotter = _plotter(size)
+    phases = max(2, int(grid.cell_data["phase"].max()) + 1)
+    plotter.add_mesh(clipped, scalars="phase", categories=True, cmap=_COLOURS[:phases],
+                     show_edges=True, edge_color="#333333", line_width=0.3,
+                     scalar_bar_args={"title": "phase (0 = matrix)", "n_labels": phases,
+                                      "fmt": "%.0f"})
+    plotter.add_mesh(_box_outline(box), color="black", line_width=2)
+    plotter.camera_position = "iso"
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path
+
+
+def worst_elements_view(mesh: Any, quality: np.ndarray, path: Path, count: int = 20,
+                        size: tuple[int, int] = (600, 600)) -> tuple[Path, np.ndarray]:
+    """A close-up of the worst element (red), the other worst ones near it (pink), and
+    their neighbourhood; returns the path and the centres of the ``count`` worst elements."""
+    import pyvista as pv
+
+    grid = _grid(mesh)
+    worst = np.argsort(quality)[:count]
+    centres = grid.cell_centers().points
+    focus = centres[worst[0]]
+    reach = 4.0 * float(np.max(np.ptp(grid.extract_cells(worst[:1]).points, axis=0)) + 1e-12)
+    near = np.flatnonzero(np.linalg.norm(centres - focus, axis=1) < reach)
+    plotter = _plotter(size)
+    context = grid.extract_cells(near)
+    plotter.add_mesh(context, color="#cccccc", opacity=0.25, show_edges=True)
+    plotter.add_mesh(grid.extract_cells(worst[:1]), color="#d62728", show_edges=True)
+    others = worst[1:][np.linalg.norm(centres[worst[1:]] - focus, axis=1) < reach]
+    if others.size:
+        plotter.add_mesh(grid.extract_cells(others), color="#ff9896", show_edges=True)
+    plotter.add_mesh(pv.PolyData(focus[None, :]), color="black", point_size=8,
+                     render_points_as_spheres=True)
+    plotter.camera_position = "iso"
+    plotter.reset_camera(bounds=context.bounds)
+    plotter.screenshot(str(path))
+    plotter.close()
+    return path, centres[worst]
