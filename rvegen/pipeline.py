@@ -111,15 +111,17 @@ def metrics_document(scene: Scene, result: PackResult, metrics: dict[str, Any],
     return document
 
 
-def mesh(packing: Packing, spec: Any, names: list[str] | None = None) -> Any:
+def mesh(packing: Packing, spec: Any, names: list[str] | None = None,
+         progress: Callable[[str], None] | None = None) -> Any:
     """Mesh a packing in memory (:class:`rvegen.mesh.mesher.MeshResult`)."""
     from rvegen.mesh.mesher import mesh_packing
 
-    return mesh_packing(packing, spec, names)
+    return mesh_packing(packing, spec, names, progress=progress)
 
 
 def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
-               names: list[str] | None = None) -> dict[str, Any]:
+               names: list[str] | None = None,
+               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Mesh, write every format and ``mesh.json``, certify what was written.
 
     Returns the mesh report. Raises :class:`~rvegen.errors.StageError` when
@@ -131,7 +133,7 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
     from rvegen.verify_mesh import certify_mesh_file
 
     started = time.perf_counter()
-    result = mesh(packing, spec, names)
+    result = mesh(packing, spec, names, progress)
     clock = time.perf_counter()
     report = result.report
     paths = write_mesh(result, out, report)
@@ -160,7 +162,8 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
 
 
 def run(scene: Scene, out: str | os.PathLike,
-        progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+        progress: Callable[[int, int], None] | None = None,
+        stage_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every stage the scene asks for; writes ``packing.npz`` and ``metrics.json`` to ``out``.
 
     Returns the metrics document. Raises :class:`~rvegen.errors.StageError`
@@ -186,7 +189,8 @@ def run(scene: Scene, out: str | os.PathLike,
     failure: StageError | None = None
     if scene.mesh is not None:
         try:
-            report = mesh_stage(result.packing, scene.mesh, out, scene.population_names)
+            report = mesh_stage(result.packing, scene.mesh, out, scene.population_names,
+                                stage_progress)
             timings["mesh"] = report["seconds"]
             document["mesh"] = _mesh_summary(report)
         except StageError as exc:

@@ -47,6 +47,19 @@ class Progress:
             self.bar.close()
 
 
+def stage_printer(quiet: bool) -> Callable[[str], None] | None:
+    """Print each meshing phase on a terminal's stderr; None when quiet or not a terminal."""
+    if quiet or not sys.stderr.isatty():
+        return None
+    started = __import__("time").perf_counter()
+
+    def say(stage: str) -> None:
+        elapsed = __import__("time").perf_counter() - started
+        print(f"  mesh [{elapsed:6.1f} s] {stage}", file=sys.stderr, flush=True)
+
+    return say
+
+
 def report_line(document: dict) -> str:
     """One-line summary of a metrics document."""
     cert = "certified" if document["certificate"]["ok"] else "CERTIFICATE FAILED"

@@ -45,7 +45,10 @@ def execute(args: argparse.Namespace) -> int:
 
     spec = _spec(args)
     packing = load_packing(args.packing)
-    report = mesh_stage(packing, spec, args.out, packing.population_names)
+    from rvegen.cli.common import stage_printer
+
+    report = mesh_stage(packing, spec, args.out, packing.population_names,
+                        stage_printer(args.quiet))
     if not args.quiet:
         q = report["quality"]["minSICN"]
         print(f"{report['n_elements']} elements ({report['n_nodes']} nodes), volume fraction "

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rvegen.cli.common import Progress, add_scene_arguments, report_line
+from rvegen.cli.common import Progress, add_scene_arguments, report_line, stage_printer
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -22,7 +22,7 @@ def execute(args: argparse.Namespace) -> int:
     scene = load_scene(args.scene, args.overrides)
     progress = Progress(args.quiet)
     try:
-        document = run(scene, args.out, progress.callback())
+        document = run(scene, args.out, progress.callback(), stage_printer(args.quiet))
     finally:
         progress.close()
     if not args.quiet:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -181,8 +182,9 @@ def _contacts_hint(prepared: Prepared) -> str:
 
 
 def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = None,
-                 verbose: bool = False) -> MeshResult:
-    """Mesh the RVE of a packing as ``spec`` says.
+                 verbose: bool = False, progress: Callable[[str], None] | None = None
+                 ) -> MeshResult:
+    """Mesh the RVE of a packing as ``spec`` says; ``progress`` hears each gmsh phase.
 
     Raises
     ------
@@ -199,7 +201,8 @@ def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = Non
     timings["effects"] = time.perf_counter() - started
     try:
         with gmsh_session(spec.threads, verbose) as gmsh:
-            result = _mesh_in_session(gmsh, prepared, spec, size, r_min, names, timings)
+            result = _mesh_in_session(gmsh, prepared, spec, size, r_min, names, timings,
+                                      progress or (lambda stage: None))
     except StageError:
         raise
     except Exception as exc:
@@ -209,8 +212,10 @@ def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = Non
 
 
 def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float, r_min: float,
-                     names: list[str], timings: dict[str, float]) -> MeshResult:
+                     names: list[str], timings: dict[str, float],
+                     progress: Callable[[str], None]) -> MeshResult:
     clock = time.perf_counter()
+    progress(f"geometry: {prepared.bodies.n} particles with their periodic images, fragment")
     model = build_model(gmsh, prepared)
     timings["geometry"] = time.perf_counter() - clock
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
@@ -226,6 +231,7 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
                         ("optimize", lambda: _optimize(gmsh, spec)),
                         ("order", lambda: _order(gmsh, spec))):
         clock = time.perf_counter()
+        progress(stage.replace("_", " "))
         call()
         timings[stage] = time.perf_counter() - clock
     clock = time.perf_counter()

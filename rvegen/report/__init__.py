@@ -44,6 +44,9 @@ def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> s
     from rvegen.report import views
 
     views.packing_view(packing, figures / "packing_3d.png")
+    for plane in ("xz", "yz", "xy"):
+        views.packing_view(packing, figures / f"packing_{plane}.png", size=(450, 450),
+                           camera=plane)
     fig.cross_section(packing, figures / "cross_section.png")
     fig.coordination(metrics, figures / "coordination.png")
     fig.pair_distribution(metrics, figures / "pair_distribution.png")
@@ -60,6 +63,8 @@ def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> s
     rows.append(("certificate", "PASS" if cert.get("ok") else "FAIL"))
     return ("<h2>Packing</h2>" + _table(rows)
             + _figure("packing_3d.png", "the packing, coloured by population")
+            + "".join(_figure(f"packing_{p}.png", f"view onto the {p} plane")
+                      for p in ("xz", "yz", "xy"))
             + _figure("cross_section.png", "cross-section at mid-y, from the exact geometry")
             + _figure("coordination.png", "coordination numbers per population")
             + _figure("pair_distribution.png", "pair distribution functions")
@@ -127,6 +132,18 @@ def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -
             + f"<p>Worst elements at: {html.escape(located)}</p>")
 
 
+def _versions() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    found = []
+    for name in ("numpy", "numba", "scipy", "gmsh", "meshio", "pyvista", "matplotlib"):
+        try:
+            found.append(f"{name} {version(name)}")
+        except PackageNotFoundError:
+            continue
+    return ", ".join(found)
+
+
 _STYLE = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
 table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:3px 8px;
 text-align:left}th{background:#f3f3f3;font-weight:normal}figure{display:inline-block;
@@ -164,6 +181,7 @@ def build_report(out: str | os.PathLike) -> Path:
     run = _table([("seed", _num("seed", metrics["seed"])),
                   ("method", html.escape(str(metrics.get("method")))),
                   ("rvegen", html.escape(str(metrics.get("rvegen_version")))),
+                  ("libraries", html.escape(_versions())),
                   ("populations", html.escape(", ".join(metrics.get("populations", []))))])
     scene = metrics.get("scene")
     scene_block = (f"<h3>Scene</h3><pre>{html.escape(json.dumps(scene, indent=1))}</pre>"

@@ -29,8 +29,12 @@ def _box_outline(box: np.ndarray) -> Any:
                   ).outline()
 
 
-def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700)) -> Path:
-    """Spheres coloured by population, with the container (paper Figs. 5a, 6a)."""
+def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700),
+                 camera: str = "iso") -> Path:
+    """Spheres coloured by population, with the container (paper Figs. 5a, 6a).
+
+    ``camera`` is ``"iso"``, or ``"xy"``, ``"xz"``, ``"yz"`` for orthographic views.
+    """
     import pyvista as pv
 
     plotter = _plotter(size)
@@ -46,7 +50,9 @@ def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700
                              orient=False)
         plotter.add_mesh(glyphs, color=_COLOURS[int(phase) % len(_COLOURS)], smooth_shading=True)
     plotter.add_mesh(_box_outline(packing.box), color="black", line_width=2)
-    plotter.camera_position = "iso"
+    plotter.camera_position = camera
+    if camera != "iso":
+        plotter.enable_parallel_projection()
     plotter.screenshot(str(path))
     plotter.close()
     return path
