@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -168,15 +167,10 @@ def save_packing(packing: Packing, path: str | os.PathLike) -> Path:
         if key in arrays:
             raise ValueError(f"extra key {key!r} would shadow a contract key")
         arrays[key] = np.asarray(value)
-    fd, tmp = tempfile.mkstemp(prefix=".packing-", suffix=".npz", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as handle:
-            np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
-        _publish(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    from rvegen.io import atomic_open
+
+    with atomic_open(path, "wb") as handle:
+        np.savez_compressed(handle, **arrays)  # type: ignore[arg-type]
     return path
 
 
@@ -232,10 +226,3 @@ def load_packing(path: str | os.PathLike) -> Packing:
         extras=extras,
     )
 
-
-def _publish(tmp: str, path: Path) -> None:
-    """Give the temporary file the usual permissions and move it into place."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    os.replace(tmp, path)

@@ -60,6 +60,27 @@ def stage_printer(quiet: bool) -> Callable[[str], None] | None:
     return say
 
 
+def run_scene(args: argparse.Namespace, stages: tuple[str, ...] | None = None) -> dict:
+    """Load the scene with its overrides and run it with progress on a terminal.
+
+    ``stages = ("pack",)`` keeps only packing (``rvegen pack``); None runs all the
+    scene asks for.
+    """
+    import dataclasses
+
+    from rvegen.pipeline import run
+    from rvegen.scene import load_scene
+
+    scene = load_scene(args.scene, args.overrides)
+    if stages is not None and "pack" in stages and len(stages) == 1:
+        scene = dataclasses.replace(scene, mesh=None, report=False)
+    progress = Progress(args.quiet)
+    try:
+        return run(scene, args.out, progress.callback(), stage_printer(args.quiet))
+    finally:
+        progress.close()
+
+
 def report_line(document: dict) -> str:
     """One-line summary of a metrics document."""
     cert = "certified" if document["certificate"]["ok"] else "CERTIFICATE FAILED"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rvegen.cli.common import Progress, add_scene_arguments, report_line
+from rvegen.cli.common import add_scene_arguments, report_line, run_scene
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -15,16 +15,8 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 
 def execute(args: argparse.Namespace) -> int:
-    """Pack, measure, certify; write both files."""
-    from rvegen.pipeline import run
-    from rvegen.scene import load_scene
-
-    scene = load_scene(args.scene, args.overrides)
-    progress = Progress(args.quiet)
-    try:
-        document = run(scene, args.out, progress.callback())
-    finally:
-        progress.close()
+    """Pack, measure, certify; write both files (the scene's other stages are skipped)."""
+    document = run_scene(args, stages=("pack",))
     if not args.quiet:
         print(report_line(document))
     return 0

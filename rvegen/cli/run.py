@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from rvegen.cli.common import Progress, add_scene_arguments, report_line, stage_printer
+from rvegen.cli.common import add_scene_arguments, report_line, run_scene
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -16,15 +16,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
 
 def execute(args: argparse.Namespace) -> int:
     """Run the pipeline; one line of results on stdout."""
-    from rvegen.pipeline import run
-    from rvegen.scene import load_scene
-
-    scene = load_scene(args.scene, args.overrides)
-    progress = Progress(args.quiet)
-    try:
-        document = run(scene, args.out, progress.callback(), stage_printer(args.quiet))
-    finally:
-        progress.close()
+    document = run_scene(args)
     if not args.quiet:
         print(report_line(document))
         print(f"wrote {args.out}/packing.npz and {args.out}/metrics.json")
