@@ -258,6 +258,8 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=200)
     parser.add_argument("--skip-convergence", action="store_true",
                         help="keep the convergence rows of the last run")
+    parser.add_argument("--reuse-scaling", action="store_true",
+                        help="keep the scaling rows of the last run")
     args = parser.parse_args()
     data = {"machine": machine()}
     data["comparison"] = comparison(args.n)
@@ -266,7 +268,11 @@ def main() -> None:
     sizes = [(8.0, 6.0), (12.0, 8.0), (16.0, 10.0), (20.0, 12.0)]
     if args.full_bed:
         sizes.append((20.0, 50.0))
-    data["scaling"] = scaling(sizes)
+    if args.reuse_scaling:
+        data["scaling"] = json.loads((DOCS / "data" / "benchmark_mesh.json").read_text())[
+            "scaling"]
+    else:
+        data["scaling"] = scaling(sizes)
     if not args.skip_convergence:
         data["convergence"] = convergence()
     else:

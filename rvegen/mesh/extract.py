@@ -126,7 +126,9 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
         stags.append(etags)
     cat = np.concatenate
     volume_cells, surface_cells = cat(blocks), cat(sblocks)
-    used = np.unique(volume_cells)  # drop free points (size-field attractors)
+    mask = np.zeros(points.shape[0], dtype=bool)  # drop free points (size-field attractors)
+    mask[volume_cells.ravel()] = True
+    used = np.flatnonzero(mask)
     renumber = np.full(points.shape[0], -1, dtype=np.int64)
     renumber[used] = np.arange(used.size)
     return Extracted(points[used], node_tags[used], volume_type, renumber[volume_cells],
