@@ -364,8 +364,12 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
             raise SceneError(item, "an override of the form TABLE.KEY=VALUE")
         path, text = item.split("=", 1)
         parts = path.strip().split(".")
+        value = _parse_value(text.strip())
+        if len(parts) == 1 and parts[0] and isinstance(value, dict):
+            raw[parts[0]] = value  # a whole table, such as report={}
+            continue
         if len(parts) < 2 or not all(parts):
-            raise SceneError(path, "a dotted entry such as packing.trials")
+            raise SceneError(path, "a dotted entry such as packing.trials (or TABLE={...})")
         node: Any = raw
         for depth, part in enumerate(parts[:-1]):
             where = ".".join(parts[: depth + 1])
@@ -379,7 +383,7 @@ def apply_overrides(raw: dict[str, Any], overrides: list[str]) -> dict[str, Any]
                 raise SceneError(where, "a table", node)
         if isinstance(node, list):
             raise SceneError(path, "an entry of a table, not a list element")
-        node[parts[-1]] = _parse_value(text.strip())
+        node[parts[-1]] = value
     return raw
 
 

@@ -184,3 +184,9 @@ def test_bad_analysis_entries_are_named(analysis, entry):
     with pytest.raises(SceneError) as info:
         parse_scene(raw)
     assert info.value.entry == entry
+
+
+def test_a_whole_table_can_be_set():
+    raw = apply_overrides(_raw(), ["report={}", 'mesh={contacts = "gap"}'])
+    scene = parse_scene(raw)
+    assert scene.report and scene.mesh.contacts == "gap"
