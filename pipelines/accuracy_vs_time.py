@@ -151,11 +151,9 @@ def main() -> None:
                         help="redraw the figure and rewrite the page from docs/data")
     args = parser.parse_args()
     if args.from_json:
-        import json
+        from common import load_json
 
-        from common import DATA
-
-        data = json.loads((DATA / "accuracy_vs_time.json").read_text())
+        data = load_json("accuracy_vs_time")
         plot(data["results"], FIGURES / "accuracy_vs_time.png")
         print(write_markdown(data["results"], len(next(iter(data["results"].values()))[0]["runs"]),
                              data["machine"]))

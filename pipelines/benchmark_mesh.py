@@ -29,7 +29,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from common import DOCS, FIGURES, machine, save_json  # noqa: E402
+from common import DOCS, FIGURES, load_json, machine, save_json  # noqa: E402
 
 from rvegen.packing import Packing  # noqa: E402
 
@@ -269,15 +269,13 @@ def main() -> None:
     if args.full_bed:
         sizes.append((20.0, 50.0))
     if args.reuse_scaling:
-        data["scaling"] = json.loads((DOCS / "data" / "benchmark_mesh.json").read_text())[
-            "scaling"]
+        data["scaling"] = load_json("benchmark_mesh")["scaling"]
     else:
         data["scaling"] = scaling(sizes)
     if not args.skip_convergence:
         data["convergence"] = convergence()
     else:
-        data["convergence"] = json.loads((DOCS / "data" / "benchmark_mesh.json").read_text())[
-            "convergence"]
+        data["convergence"] = load_json("benchmark_mesh")["convergence"]
     FIGURES.mkdir(parents=True, exist_ok=True)
     plot(data["convergence"], FIGURES / "mesh_convergence.png")
     save_json("benchmark_mesh", data)

@@ -98,11 +98,9 @@ def main() -> None:
                         help="rewrite docs/benchmarks.md from docs/data/benchmark_speed.json")
     args = parser.parse_args()
     if args.from_json:
-        import json
+        from common import load_json
 
-        from common import DATA
-
-        data = json.loads((DATA / "benchmark_speed.json").read_text())
+        data = load_json("benchmark_speed")
         print(write_markdown(data["rows"], data["paper_box"], data["machine"]))
         return
     warm_up()

@@ -67,6 +67,11 @@ def machine() -> dict[str, str]:
             "processor": platform.processor() or "unknown"}
 
 
+def load_json(name: str) -> Any:
+    """A study's numbers from docs/data/NAME.json (to redraw without rerunning)."""
+    return json.loads((DATA / f"{name}.json").read_text())
+
+
 def save_json(name: str, data: Any) -> Path:
     """Write a study's numbers to docs/data/NAME.json."""
     DATA.mkdir(parents=True, exist_ok=True)

@@ -74,17 +74,31 @@ def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach):
 
 
 @nb.njit(cache=True)
-def _normals(p, pos, n):
-    normals = np.empty((n, 3))
+def unit_normals(p, pos, n, out, distance):
+    """Unit vectors from the supports ``pos[:n]`` to ``p`` into ``out``, lengths into ``distance``."""
     for k in range(n):
         d = 0.0
         for i in range(3):
-            normals[k, i] = p[i] - pos[k, i]
-            d += normals[k, i] ** 2
+            out[k, i] = p[i] - pos[k, i]
+            d += out[k, i] ** 2
         d = math.sqrt(d)
+        distance[k] = d
         for i in range(3):
-            normals[k, i] /= d
+            out[k, i] /= d
+
+
+@nb.njit(cache=True)
+def _normals(p, pos, n):
+    normals = np.empty((n, 3))
+    unit_normals(p, pos, n, normals, np.empty(n))
     return normals
+
+
+@nb.njit(cache=True)
+def det3(a, b, c):
+    """Determinant of the 3 x 3 matrix with columns ``a``, ``b``, ``c``."""
+    return (a[0] * (b[1] * c[2] - b[2] * c[1]) - b[0] * (a[1] * c[2] - a[2] * c[1])
+            + c[0] * (a[1] * b[2] - a[2] * b[1]))
 
 
 @nb.njit(cache=True)
@@ -104,8 +118,7 @@ def _stable_triple(normals, n):
         for j in range(i + 1, n):
             for k in range(j + 1, n):
                 a, b, c = normals[i], normals[j], normals[k]
-                det = (a[0] * (b[1] * c[2] - b[2] * c[1]) - b[0] * (a[1] * c[2] - a[2] * c[1])
-                       + c[0] * (a[1] * b[2] - a[2] * b[1]))
+                det = det3(a, b, c)
                 if abs(det) < 1e-12:
                     continue
                 # Cramer's rule for a*l0 + b*l1 + c*l2 = e_z

@@ -35,8 +35,10 @@ from rvegen.sequential.contacts import (
     ROLL2,
     STABLE,
     decide,
+    det3,
     find_contacts,
     min_image,
+    unit_normals,
 )
 from rvegen.sequential.grid import grid_insert, grid_layer, grid_query, grid_scan
 
@@ -267,18 +269,13 @@ def _solve_small(gram, rhs, n, out):
         out[0] = (rhs[0] * gram[1, 1] - gram[0, 1] * rhs[1]) / det
         out[1] = (gram[0, 0] * rhs[1] - rhs[0] * gram[1, 0]) / det
         return True
-    det = (gram[0, 0] * (gram[1, 1] * gram[2, 2] - gram[1, 2] * gram[2, 1])
-           - gram[0, 1] * (gram[1, 0] * gram[2, 2] - gram[1, 2] * gram[2, 0])
-           + gram[0, 2] * (gram[1, 0] * gram[2, 1] - gram[1, 1] * gram[2, 0]))
+    det = det3(gram[:, 0], gram[:, 1], gram[:, 2])
     if abs(det) < 1e-10:
         return False
     for col in range(3):
         m = gram.copy()
-        for row in range(3):
-            m[row, col] = rhs[row]
-        out[col] = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
-                    - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
-                    + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0])) / det
+        m[:, col] = rhs[:3]
+        out[col] = det3(m[:, 0], m[:, 1], m[:, 2]) / det
     return True
 
 
@@ -291,15 +288,9 @@ def _polish(p, pos, reach, n, work):
     """
     jac, gram, res, y = work
     for _ in range(2):
+        unit_normals(p, pos, n, jac, res)
         for k in range(n):
-            dist = 0.0
-            for i in range(3):
-                jac[k, i] = p[i] - pos[k, i]
-                dist += jac[k, i] ** 2
-            dist = math.sqrt(dist)
-            for i in range(3):
-                jac[k, i] /= dist
-            res[k] = dist - reach[k]
+            res[k] -= reach[k]
         for a in range(n):
             for b in range(n):
                 gram[a, b] = jac[a, 0] * jac[b, 0] + jac[a, 1] * jac[b, 1] + jac[a, 2] * jac[b, 2]
