@@ -29,7 +29,6 @@ __all__ = [
 
 METHODS = ("drop",)
 ROLLING = ("exact", "step")
-_NOT_YET: dict[str, str] = {}
 
 
 @dataclass(frozen=True)
@@ -320,8 +319,6 @@ def _check_fits(container: Container, populations: tuple[Population, ...]) -> No
 def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     """Validate the tables of a scene (as ``tomllib`` returns them)."""
     for key in raw:
-        if key in _NOT_YET:
-            raise SceneError(key, f"no [{key}] table: {_NOT_YET[key]} is not part of this version")
         if key not in ("container", "population", "packing", "analysis", "mesh", "report"):
             raise SceneError(key, "one of the tables container, population, packing, analysis, "
                              "mesh, report", "an unknown table")

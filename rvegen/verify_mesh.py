@@ -64,7 +64,7 @@ def element_volumes(points: NDArray, cells: NDArray) -> tuple[NDArray, NDArray]:
     return jacobians @ _RULE_WEIGHTS, jacobians.min(axis=1)
 
 
-def _phase_from_sets(mesh: Any, names: list[str], blocks: list) -> None:
+def _phase_from_sets(mesh: Any, names: list[str]) -> None:
     """Abaqus files carry phases as element sets named after them: make them cell data."""
     phase = [np.full(len(mesh.cells[k].data), -1, dtype=np.int64) for k in range(len(mesh.cells))]
     for index, name in enumerate(names):
@@ -82,7 +82,7 @@ def _volume_cells(mesh: Any, names: list[str] | None = None
         raise InputError("the mesh holds no tetrahedra")
     cells = np.concatenate([b.data for _, b in blocks]).astype(np.int64)
     if "phase" not in mesh.cell_data and mesh.cell_sets and names:
-        _phase_from_sets(mesh, names, blocks)
+        _phase_from_sets(mesh, names)
     data = {}
     for key in ("phase", "particle"):
         if key not in mesh.cell_data:

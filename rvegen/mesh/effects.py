@@ -145,7 +145,7 @@ def _best_offset(lo, hi, scale, plane0, length, span, tolerance) -> float:
 
 
 def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
-    """Extent along ``axis`` of each neck's rim, the circle where its stubs leave the spheres."""
+    """Extent along ``axis`` of each neck's rim, the circle bounding its shared disk."""
     if not necks:
         return np.zeros(0), np.zeros(0)
     centre = np.array([n.plane[axis] for n in necks])

@@ -1,8 +1,8 @@
 """The OpenCASCADE model of an RVE: box, particles, their periodic images, necks.
 
 Every particle becomes one solid (a sphere; an ellipsoid as a sphere under an
-affine map; a truncated cone; with ``contacts = "neck"`` a sphere fused with its
-neck stubs). On each periodic axis, a solid that crosses the box is repeated
+affine map; a truncated cone; with ``contacts = "neck"`` a grown sphere cut flat
+on the radical plane of each neck). On each periodic axis, a solid that crosses the box is repeated
 at its periodic images. One boolean fragment with the box makes all interfaces
 shared; what lies outside the box is removed. Physical groups follow
 ``DESIGN.md``: ``matrix`` (phase 0), one volume group per population, and the

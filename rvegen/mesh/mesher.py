@@ -52,14 +52,6 @@ def _contact_points(prepared: Prepared, spec: MeshSpec) -> np.ndarray:
     return np.zeros((0, 3))
 
 
-def _neck_circles(prepared: Prepared) -> list[tuple[np.ndarray, np.ndarray, float, float]]:
-    """The rim circle of each neck disk, with the size scale there (the disk radius)."""
-    out = []
-    for neck in prepared.necks:
-        out.append((neck.plane, neck.axis, neck.radius, neck.radius))
-    return out
-
-
 def _neck_fields(gmsh: Any, prepared: Prepared, size: float, refinement: float) -> float:
     """Refine along the neck circles, where a thin wedge of matrix meets each neck.
 
@@ -70,9 +62,10 @@ def _neck_fields(gmsh: Any, prepared: Prepared, size: float, refinement: float) 
     length = box[1] - box[0]
     curves: set[int] = set()
     finest = size
-    for centre, axis, radius, wedge in _neck_circles(prepared):
-        half = radius * np.sqrt(np.maximum(0.0, 1.0 - axis**2)) + 1e-6 * radius
-        finest = min(finest, max(refinement * wedge, 0.05 * size))
+    for neck in prepared.necks:  # the rim circle of each neck disk
+        centre, radius = neck.plane, neck.radius
+        half = radius * np.sqrt(np.maximum(0.0, 1.0 - neck.axis**2)) + 1e-6 * radius
+        finest = min(finest, max(refinement * radius, 0.05 * size))
         for shift in _periodic_copies(centre, half, box, prepared.bodies.periodic, length):
             lo, hi = centre - half + shift, centre + half + shift
             curves.update(t for _, t in gmsh.model.getEntitiesInBoundingBox(*lo, *hi, 1))
@@ -366,15 +359,12 @@ def _native_files(gmsh: Any, extracted: Extracted, spec: MeshSpec) -> dict[str, 
     if not wanted:
         return {}
     # element data for every saved element, in the file's order (meshio reads it by position)
-    saved = [t for dim in (2, 3) for _, group in gmsh.model.getPhysicalGroups(dim)
-             for t in gmsh.model.getEntitiesForPhysicalGroup(dim, group)]
     order = []
     for dim in (2, 3):
         for tag in sorted({t for d, g in gmsh.model.getPhysicalGroups(dim)
                            for t in gmsh.model.getEntitiesForPhysicalGroup(d, g)}):
             for etags in gmsh.model.mesh.getElements(dim, tag)[1]:
                 order.append(np.asarray(etags, dtype=np.int64))
-    del saved
     tags = np.concatenate(order)
     all_tags = np.concatenate([extracted.surface_tags, extracted.volume_tags])
     position = np.argsort(all_tags)

@@ -71,7 +71,7 @@ def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> s
             + _figure("density_profile.png", "solid fraction along z"))
 
 
-def _mesh_file(out: Path, report: dict) -> Path | None:
+def _mesh_file(out: Path) -> Path | None:
     for name in ("mesh.vtu", "mesh.msh", "mesh.xdmf", "mesh.v22.msh"):
         if (out / name).is_file():
             return out / name
@@ -83,9 +83,9 @@ def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -
 
     from rvegen.report import figures as fig
     from rvegen.report import views
-    from rvegen.verify_mesh import certify_mesh_file
+    from rvegen.verify_mesh import certify_mesh
 
-    path = _mesh_file(out, report)
+    path = _mesh_file(out)
     rows = [("elements", _num("mesh.n_elements", report["n_elements"])),
             ("nodes", _num("mesh.n_nodes", report["n_nodes"])),
             ("element size", _num("mesh.element_size", report["element_size"])),
@@ -110,18 +110,23 @@ def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -
     body = "<h2>Mesh</h2>" + _table(rows)
     if path is None:
         return body + "<p>No mesh file to draw.</p>"
-    certificate = certify_mesh_file(path, report)
-    checks = [(name, "PASS" if ok else "FAIL") for name, ok in certificate.checks.items()]
-    if not certificate.ok:
-        warnings.extend(certificate.failures)
     mesh = meshio.read(path)
-    views.mesh_clip_view(mesh, np.array(report["box"]), figures / "mesh_clip.png")
-    grid = views._grid(mesh)
+    certificate = report.get("certificate")  # the mesh stage's, of the file it wrote
+    if certificate is None:
+        found = certify_mesh(mesh, np.array(report["box"]), np.array(report["periodic"]),
+                             report.get("expected_phase_volumes"), report["volume_tolerance"],
+                             report.get("phase_names"))
+        certificate = {"ok": found.ok, "checks": found.checks, "failures": found.failures}
+    checks = [(name, "PASS" if ok else "FAIL") for name, ok in certificate["checks"].items()]
+    if not certificate["ok"]:
+        warnings.extend(certificate["failures"])
+    grid = views.tetra_grid(mesh)
+    views.mesh_clip_view(grid, np.array(report["box"]), figures / "mesh_clip.png")
     quality = {"scaled Jacobian": np.asarray(grid.cell_quality("scaled_jacobian")
                                              .cell_data["scaled_jacobian"])}
     fig.quality_histograms(quality, grid.cell_data["phase"], report.get("phase_names", []),
                            figures / "quality.png")
-    _, worst = views.worst_elements_view(mesh, quality["scaled Jacobian"],
+    _, worst = views.worst_elements_view(grid, quality["scaled Jacobian"],
                                          figures / "worst_elements.png")
     located = ", ".join("(" + ", ".join(f"{v:.3g}" for v in c) + ")" for c in worst[:5])
     return (body + "<h3>Certificate</h3>" + _table(checks)

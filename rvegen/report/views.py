@@ -9,7 +9,7 @@ import numpy as np
 
 from rvegen.packing import SPHERE, Packing
 
-__all__ = ["packing_view", "mesh_clip_view", "worst_elements_view"]
+__all__ = ["packing_view", "tetra_grid", "mesh_clip_view", "worst_elements_view"]
 
 _COLOURS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
 
@@ -58,7 +58,8 @@ def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700
     return path
 
 
-def _grid(mesh: Any) -> Any:
+def tetra_grid(mesh: Any) -> Any:
+    """The corner tetrahedra of a meshio mesh as a pyvista grid with ``phase`` cell data."""
     import pyvista as pv
 
     blocks = [b for b in mesh.cells if b.type.startswith("tetra")]
@@ -71,10 +72,9 @@ def _grid(mesh: Any) -> Any:
     return grid
 
 
-def mesh_clip_view(mesh: Any, box: np.ndarray, path: Path, size: tuple[int, int] = (700, 700)
+def mesh_clip_view(grid: Any, box: np.ndarray, path: Path, size: tuple[int, int] = (700, 700)
                    ) -> Path:
-    """The mesh clipped at mid-y, elements coloured by phase, edges shown."""
-    grid = _grid(mesh)
+    """The mesh (a :func:`tetra_grid`) clipped at mid-y, coloured by phase, edges shown."""
     middle = 0.5 * (box[0] + box[1])
     clipped = grid.clip(normal="y", origin=middle, crinkle=True)
     plotter = _plotter(size)
@@ -90,13 +90,12 @@ def mesh_clip_view(mesh: Any, box: np.ndarray, path: Path, size: tuple[int, int]
     return path
 
 
-def worst_elements_view(mesh: Any, quality: np.ndarray, path: Path, count: int = 20,
+def worst_elements_view(grid: Any, quality: np.ndarray, path: Path, count: int = 20,
                         size: tuple[int, int] = (600, 600)) -> tuple[Path, np.ndarray]:
     """A close-up of the worst element (red), the other worst ones near it (pink), and
     their neighbourhood; returns the path and the centres of the ``count`` worst elements."""
     import pyvista as pv
 
-    grid = _grid(mesh)
     worst = np.argsort(quality)[:count]
     centres = grid.cell_centers().points
     focus = centres[worst[0]]
