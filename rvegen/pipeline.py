@@ -34,8 +34,14 @@ class PackResult:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def pack(scene: Scene, progress: Callable[[int, int], None] | None = None) -> PackResult:
+def pack(scene: Scene, progress: Callable[[int, int], None] | None = None,
+         on_best: Callable[[Packing], None] | None = None,
+         start_progress: Callable[[int, int, float | None, str], None] | None = None) -> PackResult:
     """Run the packing method the scene names.
+
+    ``progress(placed, rejected_in_a_row)`` reports a deposition;
+    ``start_progress(start, starts, best_volume, name)`` and ``on_best(packing)``
+    an optimisation (``on_best`` gets each better certified packing at once).
 
     Examples
     --------
@@ -50,6 +56,11 @@ def pack(scene: Scene, progress: Callable[[int, int], None] | None = None) -> Pa
 
         packing, stats = deposit(scene.container, scene.populations, scene.packing, progress)
         details: dict[str, Any] = stats.as_dict()
+    elif scene.packing.method == "optimize":
+        from rvegen.optimize import optimize_packing
+
+        packing, details = optimize_packing(scene.container, scene.populations, scene.packing,
+                                            start_progress, on_best)
     else:  # pragma: no cover - the scene validator admits only known methods
         raise ValueError(f"unknown packing method {scene.packing.method!r}")
     seconds = time.perf_counter() - started
@@ -57,8 +68,23 @@ def pack(scene: Scene, progress: Callable[[int, int], None] | None = None) -> Pa
 
 
 def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
-    """Structure metrics of a packing (the body of ``metrics.json``)."""
+    """Structure metrics of a packing (the body of ``metrics.json``).
+
+    A deposited bed gets the full sphere analysis; an optimised packing its
+    solid fraction, container and count per population.
+    """
     from rvegen.analysis import analyse
+
+    if not packing.is_spheres or "box_volume" in packing.extras:
+        from rvegen.shapes import volumes
+
+        solid = volumes(packing)
+        box_volume = float(np.prod(packing.size))
+        names = packing.population_names or [str(k) for k in range(int(packing.phase.max(initial=-1)) + 1)]
+        return {"n_particles": packing.n, "packing_density": float(solid.sum() / box_volume),
+                "box": packing.box.tolist(), "box_volume": box_volume,
+                "count_by_population": {name: int(np.sum(packing.phase == k)) for k, name in enumerate(names)},
+                "solid_volume": float(solid.sum())}
 
     spec = scene.analysis if scene is not None else None
     options: dict[str, Any] = {}
@@ -87,8 +113,9 @@ def certify(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
     """Independent certificate of a packing, as a JSON-friendly dict."""
     from rvegen.verify import certify as _certify
 
-    tolerance = overlap_tolerance(scene)
-    certificate = _certify(packing, overlap_tolerance=tolerance)
+    bodies = scene is not None and scene.packing.method == "optimize"
+    tolerance = 1e-6 if bodies else overlap_tolerance(scene)
+    certificate = _certify(packing, overlap_tolerance=tolerance, **({"bodies": True} if bodies else {}))
     return {"ok": certificate.ok, "checks": certificate.checks,
             "failures": certificate.failures, "overlap_tolerance": tolerance,
             "max_overlap": certificate.details.get("max_overlap")}
@@ -108,6 +135,9 @@ def metrics_document(scene: Scene, result: PackResult, metrics: dict[str, Any],
         "certificate": certificate,
         "timings": timings,
     })
+    if scene.packing.method == "optimize":
+        document["box_volume"] = result.stats["box_volume"]
+        document["solver_status"] = result.stats["status"]
     return document
 
 
@@ -163,8 +193,12 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
 
 def run(scene: Scene, out: str | os.PathLike,
         progress: Callable[[int, int], None] | None = None,
-        stage_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+        stage_progress: Callable[[str], None] | None = None,
+        start_progress: Callable[[int, int, float | None, str], None] | None = None) -> dict[str, Any]:
     """Every stage the scene asks for; writes ``packing.npz`` and ``metrics.json`` to ``out``.
+
+    An optimisation writes ``packing.npz`` each time it finds a better
+    certified packing, so a run stopped early keeps the best so far.
 
     Returns the metrics document. Raises :class:`~rvegen.errors.StageError`
     after writing both files when the certificate fails.
@@ -173,7 +207,8 @@ def run(scene: Scene, out: str | os.PathLike,
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result = pack(scene, progress)
+    result = pack(scene, progress, on_best=lambda packing: packing.save(out / "packing.npz"),
+                  start_progress=start_progress)
     result.packing.save(out / "packing.npz")
     started = time.perf_counter()
     metrics = measure(result.packing, scene)

@@ -27,27 +27,42 @@ __all__ = [
     "load_scene", "parse_scene", "apply_overrides",
 ]
 
-METHODS = ("drop",)
+METHODS = ("drop", "optimize")
 ROLLING = ("exact", "step")
+SHAPES = ("sphere", "ellipsoid", "truncated_cone")
+CONTAINER_SHAPES = ("cuboid", "cube")
 
 
 @dataclass(frozen=True)
 class Container:
-    """The box particles are packed into, ``[0, size]``."""
+    """The box particles are packed into, ``[0, size]``.
+
+    ``shape`` is ``"box"`` for a given ``size`` (method ``drop``); for method
+    ``optimize`` the size is found: ``"cuboid"`` (free edges), ``"cube"``, or
+    ``"base"`` (``size[:2]`` given, the height found; ``size[2]`` is 0).
+    """
 
     size: tuple[float, float, float]
     periodic: tuple[bool, bool, bool]
+    shape: str = "box"
 
 
 @dataclass(frozen=True)
 class Population:
-    """One kind of particle."""
+    """One kind of particle.
+
+    ``dims`` is, for an ellipsoid, its semi-axes and, for a truncated cone,
+    ``(bottom_radius, top_radius, height)``, as ``packing.npz``'s ``dims``;
+    None for a sphere, whose size is ``radius``. The ``radius`` of a
+    non-sphere is fixed at its bounding radius.
+    """
 
     name: str
     shape: str
     radius: SizeDistribution
     number_fraction: float
     count: int | None = None
+    dims: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -61,6 +76,14 @@ class PackingSpec:
     step_angle: float = 0.01
     max_particles: int | None = None
     stop_after_rejections: int | None = None
+    starts: int = 10
+    time_limit: float = 60.0
+    gap: float = 0.0
+    rotations: bool = True
+    tolerance: float = 1e-7
+    neighbour_radius: float = 1.0
+    hessian: str = "exact"
+    smoothing: float = 1e-2
 
 
 @dataclass(frozen=True)
@@ -135,6 +158,12 @@ class _Table:
         if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
             raise SceneError(self.entry(key), f"an integer >= {minimum}", value)
         return int(value)
+
+    def boolean(self, key: str, default: bool) -> bool:
+        value = self.get(key, default)
+        if not isinstance(value, bool):
+            raise SceneError(self.entry(key), "true or false", value)
+        return value
 
     def choice(self, key: str, options: tuple[str, ...], default: Any = ...) -> str:
         value = self.get(key, default)
@@ -221,14 +250,39 @@ def _population(data: Any, index: int) -> tuple[Population, float | None]:
     name = table.get("name", f"population {index}")
     if not isinstance(name, str) or not name:
         raise SceneError(table.entry("name"), "a non-empty string", name)
-    shape = table.choice("shape", ("sphere",), "sphere")
-    radius = _size_distribution(table, path)
+    shape = table.choice("shape", SHAPES, "sphere")
+    dims: tuple[float, float, float] | None = None
+    if shape == "sphere":
+        radius = _size_distribution(table, path)
+    elif shape == "ellipsoid":
+        axes = table.triple("semi_axes", float)
+        if min(axes) <= 0:
+            raise SceneError(table.entry("semi_axes"), "three positive semi-axes [a, b, c]", list(axes))
+        dims = (float(axes[0]), float(axes[1]), float(axes[2]))
+        radius = distributions.fixed(max(dims))
+    else:
+        r1 = table.number("bottom_radius", minimum=0.0)
+        r2 = table.number("top_radius", minimum=0.0)
+        height = table.number("height", positive=True)
+        if max(r1, r2) <= 0:
+            raise SceneError(table.entry("bottom_radius"),
+                             "a positive radius for at least one base of a truncated cone", r1)
+        dims = (float(r1), float(r2), float(height))
+        radius = distributions.fixed(math.hypot(max(r1, r2), 0.5 * height))
+    for key, allowed in (("semi_axes", "ellipsoid"), ("bottom_radius", "truncated_cone"),
+                         ("top_radius", "truncated_cone"), ("height", "truncated_cone")):
+        if table.has(key) and shape != allowed:
+            raise SceneError(table.entry(key), f"no {key} for shape '{shape}' (only for '{allowed}')")
+    if shape != "sphere" and (table.has("radius") or table.has("diameter")):
+        key = "radius" if table.has("radius") else "diameter"
+        raise SceneError(table.entry(key), f"no {key} for shape '{shape}' (its size is given by "
+                         + ("semi_axes" if shape == "ellipsoid" else "bottom_radius, top_radius, height") + ")")
     fraction = table.number("number_fraction", None, positive=True)
     count = table.integer("count", None, minimum=1)
     if count is not None and fraction is not None:
         raise SceneError(table.entry("count"), "either count or number_fraction, not both")
     table.finish()
-    return Population(name, shape, radius, 1.0, count), fraction
+    return Population(name, shape, radius, 1.0, count, dims), fraction
 
 
 def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
@@ -247,7 +301,7 @@ def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
             raise SceneError(f"population.{k}.count",
                              "a count for every population when one has a count")
         given = [int(c or 0) for c in counts]
-        return tuple(Population(p.name, p.shape, p.radius, c / sum(given), c)
+        return tuple(Population(p.name, p.shape, p.radius, c / sum(given), c, p.dims)
                      for (p, _), c in zip(parsed, given))
     fractions = [f for _, f in parsed]
     if len(parsed) > 1 and any(f is None for f in fractions):
@@ -256,14 +310,37 @@ def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
                          "a positive number (or a count) for every population of a mixture")
     weights = [1.0 if f is None else float(f) for f in fractions]
     total = float(sum(weights))
-    return tuple(Population(p.name, p.shape, p.radius, w / total)
+    return tuple(Population(p.name, p.shape, p.radius, w / total, None, p.dims)
                  for (p, _), w in zip(parsed, weights))
 
 
-def _container(raw: dict[str, Any]) -> Container:
+def _container(raw: dict[str, Any], method: str) -> Container:
     if "container" not in raw:
+        if method == "optimize":
+            return Container((0.0, 0.0, 0.0), (False, False, False), "cuboid")
         raise SceneError("container", "a [container] table with size = [x, y, z]")
     table = _Table(raw["container"], "container")
+    if method == "optimize":
+        if table.has("shape") and table.has("size"):
+            raise SceneError("container.size", "either shape or size = [lx, ly] (a fixed base), not both")
+        periodic = table.triple("periodic", bool, [False, False, False])
+        if any(periodic):
+            raise SceneError("container.periodic", "[false, false, false] for method 'optimize' "
+                             "(the optimised container has walls)", list(periodic))
+        if table.has("size"):
+            base = table.get("size")
+            if (not isinstance(base, list) or len(base) != 2
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in base)):
+                raise SceneError("container.size", "a fixed base [lx, ly] of two positive numbers for "
+                                 "method 'optimize' (the height is optimised)", base)
+            table.finish()
+            return Container((float(base[0]), float(base[1]), 0.0), (False, False, False), "base")
+        shape = table.choice("shape", CONTAINER_SHAPES, "cuboid")
+        table.finish()
+        return Container((0.0, 0.0, 0.0), (False, False, False), shape)
+    if table.has("shape"):
+        raise SceneError("container.shape", "no shape for method 'drop' (give size = [x, y, z])",
+                         table.get("shape"))
     size = table.triple("size", float)
     for axis, value in zip("xyz", size):
         if value <= 0:
@@ -273,10 +350,37 @@ def _container(raw: dict[str, Any]) -> Container:
     return Container(size, periodic)
 
 
+_DROP_KEYS = ("trials", "rolling", "step_angle", "max_particles", "stop_after_rejections")
+_OPTIMIZE_KEYS = ("starts", "time_limit", "gap", "rotations", "tolerance", "neighbour_radius",
+                  "hessian", "smoothing")
+
+
 def _packing(raw: dict[str, Any]) -> PackingSpec:
     table = _Table(raw.get("packing", {}), "packing")
     method = table.choice("method", METHODS, "drop")
     seed = table.integer("seed", 0)
+    foreign = _OPTIMIZE_KEYS if method == "drop" else _DROP_KEYS
+    for key in foreign:
+        if table.has(key):
+            other = "optimize" if method == "drop" else "drop"
+            raise SceneError(table.entry(key), f"no {key} for method '{method}' (it belongs to method "
+                             f"'{other}')", table.get(key))
+    if method == "optimize":
+        spec = PackingSpec(
+            method, seed,
+            starts=table.integer("starts", 10, minimum=1),
+            time_limit=table.number("time_limit", 60.0, positive=True),
+            gap=table.number("gap", 0.0, minimum=0.0),
+            rotations=table.boolean("rotations", True),
+            tolerance=table.number("tolerance", 1e-7, positive=True),
+            neighbour_radius=table.number("neighbour_radius", 1.0, positive=True),
+            hessian=table.choice("hessian", ("exact", "lbfgs"), "exact"),
+            smoothing=table.number("smoothing", 1e-2, positive=True),
+        )
+        if spec.smoothing > 0.1:
+            raise SceneError("packing.smoothing", "a smoothing of at most 0.1", spec.smoothing)
+        table.finish()
+        return spec
     trials = table.integer("trials", 1, minimum=1)
     rolling = table.choice("rolling", ROLLING, "exact")
     if table.has("step_angle") and rolling != "step":
@@ -316,23 +420,52 @@ def _check_fits(container: Container, populations: tuple[Population, ...]) -> No
                              list(container.size))
 
 
+def _check_optimize(container: Container, populations: tuple[Population, ...], packing: PackingSpec) -> None:
+    for k, pop in enumerate(populations):
+        if pop.count is None:
+            raise SceneError(f"population.{k}.count", "a count for every population with method 'optimize'")
+        if pop.shape == "sphere" and pop.radius.kind != "fixed":
+            raise SceneError(f"population.{k}.radius", "a fixed radius with method 'optimize' (one size "
+                             "per population; use several populations for several sizes)")
+    if container.shape == "base":
+        for k, pop in enumerate(populations):
+            if pop.shape == "sphere":
+                need = 2 * pop.radius.largest
+            elif pop.shape == "ellipsoid":
+                need = 2 * min(pop.dims or (0.0,))
+            else:
+                r1, r2, h = pop.dims or (0.0, 0.0, 0.0)
+                need = min(2 * max(r1, r2), h)
+            need += 2 * packing.gap
+            if min(container.size[:2]) <= need:
+                raise SceneError("container.size", f"a base wider than population {k}'s narrowest "
+                                 f"extent plus twice the gap ({need:g})", list(container.size[:2]))
+
+
 def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     """Validate the tables of a scene (as ``tomllib`` returns them)."""
     for key in raw:
         if key not in ("container", "population", "packing", "analysis", "mesh", "report"):
             raise SceneError(key, "one of the tables container, population, packing, analysis, "
                              "mesh, report", "an unknown table")
-    container = _container(raw)
-    populations = _populations(raw)
     packing = _packing(raw)
+    container = _container(raw, packing.method)
+    populations = _populations(raw)
     if packing.method == "drop":
         if not (container.periodic[0] and container.periodic[1]) or container.periodic[2]:
             raise SceneError("container.periodic",
                              "[true, true, false] for method 'drop' (walls are not simulated)",
                              list(container.periodic))
-    _check_fits(container, populations)
+        for k, pop in enumerate(populations):
+            if pop.shape != "sphere":
+                raise SceneError(f"population.{k}.shape", "'sphere' for method 'drop' (ellipsoids and "
+                                 "truncated cones are packed by method 'optimize')", pop.shape)
+        _check_fits(container, populations)
+    else:
+        _check_optimize(container, populations, packing)
     analysis = _analysis(raw)
-    if analysis.core_margin is not None and 2 * analysis.core_margin >= container.size[2]:
+    if (analysis.core_margin is not None and packing.method == "drop"
+            and 2 * analysis.core_margin >= container.size[2]):
         raise SceneError("analysis.core_margin",
                          f"a margin below half the container height ({container.size[2] / 2:g})",
                          analysis.core_margin)

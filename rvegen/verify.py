@@ -2,7 +2,9 @@
 
 The certificate re-derives every property from the packed arrays alone and
 shares no code with the generators, so a bug in a generator cannot hide
-itself. Only sphere packings can be certified in this version.
+itself. Sphere packings (deposited beds) get overlap, containment and
+stability checks; packings of ellipsoids and truncated cones (or any mix) get
+overlap and containment checks from support functions (:func:`certify_bodies`).
 """
 
 from __future__ import annotations
@@ -15,9 +17,9 @@ from scipy.optimize import nnls
 
 from rvegen.errors import InputError
 from rvegen.neighbours import neighbour_pairs
-from rvegen.packing import Packing
+from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 
-__all__ = ["Certificate", "certify", "certify_spheres"]
+__all__ = ["Certificate", "certify", "certify_spheres", "certify_bodies"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -51,8 +53,12 @@ class Certificate:
 
     def summary(self) -> str:
         """A short report: the verdict, then one line per check with its key number."""
-        what = (f"{self.details['n_elements']} elements" if "n_elements" in self.details
-                else f"{self.details.get('n_spheres', 0)} spheres")
+        if "n_elements" in self.details:
+            what = f"{self.details['n_elements']} elements"
+        elif "n_bodies" in self.details:
+            what = f"{self.details['n_bodies']} bodies"
+        else:
+            what = f"{self.details.get('n_spheres', 0)} spheres"
         lines = [f"certificate: {'PASS' if self.ok else 'FAIL'} ({what})"]
         for name, passed in self.checks.items():
             lines.append(f"  {name:<11} {'PASS' if passed else 'FAIL'}  {_key_number(name, self)}")
@@ -67,7 +73,8 @@ def _key_number(name: str, certificate: Certificate) -> str:
     d = certificate.details
     if name == "no_overlap":
         pair = f", pair {d['worst_pair']}" if d.get("worst_pair") is not None else ""
-        return f"max overlap {d['max_overlap']:.3g} of the smaller radius{pair}"
+        scale = "the typical size" if "size_scale" in d else "the smaller radius"
+        return f"max overlap {d['max_overlap']:.3g} of {scale}{pair}"
     if name == "inside":
         return f"{d['n_outside']} outside the container {d['outside_indices']}"
     if name == "stable":
@@ -85,24 +92,39 @@ def _key_number(name: str, certificate: Certificate) -> str:
     return mesh_lines[name]() if name in mesh_lines else ""
 
 
-def certify(packing: Packing, **kw: object) -> Certificate:
-    """Certify a packing; dispatches on the particle kinds.
+def certify(packing: Packing, *, bodies: bool | None = None, **kw: object) -> Certificate:
+    """Certify a packing; dispatches on what it holds.
+
+    A packing of spheres is a deposited bed (:func:`certify_spheres`: overlap,
+    containment and stability); a packing with any other body, or an optimised
+    one (it has the extra ``box_volume``), is checked body by body from support
+    functions (:func:`certify_bodies`: overlap and containment).
 
     Parameters
     ----------
     packing
         The packing to check.
+    bodies
+        Force the choice: True for :func:`certify_bodies`, False for
+        :func:`certify_spheres`; None decides as above.
     **kw
-        Options of :func:`certify_spheres`.
+        Options of the chosen check.
 
     Raises
     ------
     InputError
-        For a packing that holds anything but spheres.
+        For a bed check of anything but spheres, or a body check of a periodic packing.
     """
+    if bodies is None:
+        bodies = not packing.is_spheres or "box_volume" in packing.extras
+    if bodies:
+        if packing.periodic.any():
+            raise InputError("bodies can be certified only in a closed box; packing key 'periodic' is "
+                             f"{packing.periodic.tolist()}, expected all false")
+        return certify_bodies(packing, **kw)  # type: ignore[arg-type]
     if not packing.is_spheres:
         kinds = sorted(set(packing.kind.tolist()))
-        raise InputError("only sphere packings can be certified in this version; packing key "
+        raise InputError("a deposited bed must hold spheres only; packing key "
                          f"'kind' holds {kinds} (0 is a sphere)")
     return certify_spheres(packing, **kw)  # type: ignore[arg-type]
 
@@ -269,3 +291,217 @@ def _balanced(normals: FloatArray) -> bool:
     """True when ``e_z`` is a non-negative combination of the contact normals."""
     _, residual = nnls(normals.T, np.array([0.0, 0.0, 1.0]))
     return bool(residual < _GRAVITY_RESIDUAL)
+
+
+# -- convex bodies ------------------------------------------------------------
+
+def _body_support(packing: Packing, body: IntArray, n: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Exact support ``h(n) = max_{x in K} x . n`` of bodies ``body`` along unit rows of ``n``,
+    and a maximiser ``x`` (the gradient of ``h``)."""
+    kind = packing.kind[body]
+    center = packing.center[body]
+    rot = packing.rotation[body]
+    dims = packing.dims[body]
+    value = np.einsum("ij,ij->i", center, n)
+    point = center.copy()
+    local = np.einsum("kji,kj->ki", rot, n)  # R^T n
+    sphere = kind == SPHERE
+    value[sphere] += dims[sphere, 0]
+    point[sphere] += dims[sphere, 0, None] * n[sphere]
+    ell = kind == ELLIPSOID
+    if np.any(ell):
+        scaled = dims[ell] * local[ell]
+        q = np.linalg.norm(scaled, axis=1)
+        value[ell] += q
+        point[ell] += np.einsum("kij,kj->ki", rot[ell], dims[ell] * scaled / q[:, None])
+    cone = kind == TRUNCATED_CONE
+    if np.any(cone):
+        axis = rot[cone][:, :, 2]
+        na = np.clip(local[cone, 2], -1.0, 1.0)
+        lateral = np.sqrt(np.maximum(0.0, 1.0 - na**2))
+        radial = n[cone] - na[:, None] * axis
+        norm = np.linalg.norm(radial, axis=1)
+        unit = np.divide(radial, norm[:, None], out=np.zeros_like(radial), where=norm[:, None] > 1e-300)
+        half = 0.5 * dims[cone, 2]
+        best_v = np.full(int(cone.sum()), -np.inf)
+        best_p = np.zeros((int(cone.sum()), 3))
+        for offset, rho in ((-half, dims[cone, 0]), (half, dims[cone, 1])):
+            v = offset * na + rho * lateral
+            p = offset[:, None] * axis + rho[:, None] * unit
+            take = v > best_v
+            best_v[take], best_p[take] = v[take], p[take]
+        value[cone] += best_v
+        point[cone] += best_p
+    return value, point
+
+
+def _margins(packing: Packing, first: IntArray, second: IntArray,
+             n: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Separation ``min_B x.n - max_A x.n`` of each pair along ``n``, and its gradient."""
+    ha, pa = _body_support(packing, first, n)
+    hb, pb = _body_support(packing, second, -n)
+    return -hb - ha, pb - pa
+
+
+def _best_separation(packing: Packing, first: IntArray, second: IntArray, n: FloatArray,
+                     good: float, iterations: int = 400) -> tuple[FloatArray, FloatArray]:
+    """Projected ascent of the separation over unit directions, pair by pair in parallel."""
+    value, grad = _margins(packing, first, second, n)
+    step = np.full(first.size, 0.3)
+    for _ in range(iterations):
+        active = (value < good) & (step > 1e-12)
+        if not np.any(active):
+            break
+        idx = np.flatnonzero(active)
+        tangent = grad[idx] - np.einsum("ij,ij->i", grad[idx], n[idx])[:, None] * n[idx]
+        tn = np.linalg.norm(tangent, axis=1)
+        moving = tn > 1e-14
+        step[idx[~moving]] = 0.0
+        idx, tangent, tn = idx[moving], tangent[moving], tn[moving]
+        trial = n[idx] + step[idx, None] * tangent / tn[:, None]
+        trial /= np.linalg.norm(trial, axis=1)[:, None]
+        tv, tg = _margins(packing, first[idx], second[idx], trial)
+        better = tv > value[idx]
+        up, down = idx[better], idx[~better]
+        n[up], value[up], grad[up] = trial[better], tv[better], tg[better]
+        step[up] *= 1.5
+        step[down] *= 0.5
+    return value, n
+
+
+def _polish(packing: Packing, i: int, j: int, n0: FloatArray) -> tuple[float, FloatArray]:
+    """Derivative-free (Nelder-Mead) ascent of one pair's separation about ``n0``.
+
+    The separation of two cones is not smooth where a base is parallel to the
+    plane or where the active disc changes, and gradient ascent can stall on
+    such a crease a little short of the maximum.
+    """
+    from scipy.optimize import minimize
+
+    e1 = np.cross(n0, [1.0, 0.0, 0.0] if abs(n0[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n0, e1)
+    first, second = np.array([i]), np.array([j])
+
+    def direction(st: FloatArray) -> FloatArray:
+        v = n0 + st[0] * e1 + st[1] * e2
+        return v / np.linalg.norm(v)
+
+    def negative(st: FloatArray) -> float:
+        return -float(_margins(packing, first, second, direction(st)[None])[0][0])
+
+    best = minimize(negative, np.zeros(2), method="Nelder-Mead",
+                    options={"xatol": 1e-13, "fatol": 1e-15, "maxiter": 4000,
+                             "initial_simplex": np.array([[0.0, 0.0], [1e-3, 0.0], [0.0, 1e-3]])})
+    return -float(best.fun), direction(best.x)
+
+
+def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
+                   restarts: int = 12, **_: object) -> Certificate:
+    """Check that convex bodies do not overlap and lie inside a closed box.
+
+    Parameters
+    ----------
+    packing
+        Spheres, ellipsoids and truncated cones in the box ``packing.box``.
+    overlap_tolerance
+        Penetration accepted, relative to the typical size (the median radius
+        of the bodies' bounding spheres); also the reach accepted beyond a face.
+
+    Returns
+    -------
+    Certificate
+        Checks ``no_overlap`` and ``inside``.
+
+    Notes
+    -----
+    Two convex bodies ``A`` and ``B`` overlap by at most ``t`` (their
+    penetration depth) exactly when some unit ``n`` has
+    ``min_{x in B} x.n - max_{x in A} x.n = -h_B(-n) - h_A(n) >= -t``, with
+    ``h`` the support function. Such an ``n`` is a *witness*, and a witness
+    proves the pair no matter how it was found: here by projected ascent from
+    the line of centres (then from ``restarts`` random directions for a pair
+    still unproven). The supports are exact: an ellipsoid's
+    ``c.n + |diag(a) R^T n|``, a truncated cone's larger of its two base
+    discs' ``d.n + rho sqrt(1 - (n.a)^2)``. Pairs whose bounding spheres are
+    apart need no witness. A pair left without one fails: the certificate can
+    reject a packing it cannot prove, never pass one that overlaps by more
+    than the tolerance. Containment compares ``h(+-e_k)`` with the faces.
+    """
+    from scipy.spatial import cKDTree
+
+    from rvegen.shapes import bounding_radius
+
+    radius = bounding_radius(packing)
+    scale = float(np.median(radius)) if packing.n else 1.0
+    tol = overlap_tolerance * scale
+    finite = bool(np.isfinite(packing.center).all() and np.isfinite(packing.rotation).all())
+    certificate = Certificate(ok=True, details={"n_bodies": packing.n, "size_scale": scale,
+                                                "overlap_tolerance": overlap_tolerance})
+    if not finite:
+        certificate.ok = False
+        certificate.checks.update({"no_overlap": False, "inside": False})
+        certificate.details.update({"max_overlap": float("inf"), "worst_pair": None,
+                                    "n_outside": packing.n, "outside_indices": list(range(min(packing.n, _SHOWN)))})
+        certificate.failures.append("no_overlap: the packing holds non-finite centres or rotations")
+        return certificate
+    pairs = np.zeros((0, 2), dtype=np.int64)
+    if packing.n > 1:
+        tree = cKDTree(packing.center)
+        pairs = tree.query_pairs(2.0 * float(radius.max()) + tol, output_type="ndarray").astype(np.int64)
+    if pairs.size:
+        d = np.linalg.norm(packing.center[pairs[:, 1]] - packing.center[pairs[:, 0]], axis=1)
+        pairs = pairs[d < radius[pairs[:, 0]] + radius[pairs[:, 1]] + tol]
+    first, second = pairs[:, 0], pairs[:, 1]
+    sep = packing.center[second] - packing.center[first]
+    norm = np.linalg.norm(sep, axis=1)
+    n = np.where(norm[:, None] > 1e-300, sep / np.maximum(norm, 1e-300)[:, None], [0.0, 0.0, 1.0])
+    value, n = _best_separation(packing, first, second, n, -tol)
+    rng = np.random.default_rng(0)
+    for _ in range(restarts):
+        bad = np.flatnonzero(value < -tol)
+        if bad.size == 0:
+            break
+        trial = rng.normal(size=(bad.size, 3))
+        trial /= np.linalg.norm(trial, axis=1)[:, None]
+        tv, trial = _best_separation(packing, first[bad], second[bad], trial, -tol)
+        better = tv > value[bad]
+        value[bad[better]], n[bad[better]] = tv[better], trial[better]
+    for k in np.flatnonzero(value < -tol):
+        value[k], n[k] = _polish(packing, int(first[k]), int(second[k]), n[k])
+    overlap = np.maximum(-value, 0.0) / scale if value.size else np.zeros(0)
+    worst = int(np.argmax(overlap)) if overlap.size else -1
+    n_bad = int(np.sum(overlap > overlap_tolerance))
+    pair = [int(first[worst]), int(second[worst])] if worst >= 0 and overlap[worst] > 0 else None
+    largest = float(overlap[worst]) if pair is not None else 0.0
+    certificate.checks["no_overlap"] = n_bad == 0
+    certificate.details.update({"max_overlap": largest, "worst_pair": pair, "n_overlapping_pairs": n_bad,
+                                "n_close_pairs": int(first.size)})
+    if n_bad:
+        certificate.failures.append(
+            f"no_overlap: {n_bad} pair(s) without a separating plane within {overlap_tolerance:g} of the "
+            f"typical size ({scale:.4g}); bodies {pair} overlap by up to {largest * scale:.3e}")
+    # containment
+    lo, hi = packing.box[0], packing.box[1]
+    outside = np.zeros((packing.n, 3), dtype=bool)
+    reach_out = np.zeros(packing.n)
+    everyone = np.arange(packing.n)
+    for k in range(3):
+        e = np.zeros((packing.n, 3))
+        e[:, k] = 1.0
+        top, _ = _body_support(packing, everyone, e)
+        bottom, _ = _body_support(packing, everyone, -e)
+        beyond = np.maximum(top - hi[k], bottom + lo[k]) if packing.n else np.zeros(0)
+        outside[:, k] = beyond > tol
+        reach_out = np.maximum(reach_out, beyond)
+    rows = np.flatnonzero(outside.any(axis=1))
+    shown = [int(k) for k in rows[:_SHOWN]]
+    certificate.checks["inside"] = rows.size == 0
+    certificate.details.update({"n_outside": int(rows.size), "outside_indices": shown,
+                                "max_outside": float(max(reach_out.max(initial=0.0), 0.0) / scale)})
+    if rows.size:
+        where = ", ".join(f"{k} ({''.join(_AXES[a] for a in np.flatnonzero(outside[k]))})" for k in shown)
+        certificate.failures.append(f"inside: {rows.size} body(ies) reach beyond the box by more than "
+                                    f"{overlap_tolerance:g} of the typical size; first: {where}")
+    certificate.ok = all(certificate.checks.values())
+    return certificate

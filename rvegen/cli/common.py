@@ -47,6 +47,34 @@ class Progress:
             self.bar.close()
 
 
+class StartProgress:
+    """The optimiser's starts as a bar on a terminal (start k of K, best volume); silent otherwise."""
+
+    def __init__(self, quiet: bool, starts: int):
+        self.bar = None
+        if not quiet and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            self.bar = tqdm(desc="optimise", total=starts, unit=" starts", file=sys.stderr, leave=False)
+
+    def callback(self) -> Callable[[int, int, float | None, str], None] | None:
+        """The function the optimiser calls as each start begins (None when silent)."""
+        bar = self.bar
+        if bar is None:
+            return None
+
+        def update(start: int, starts: int, best: float | None, name: str) -> None:
+            bar.update(start - bar.n)
+            bar.set_postfix(start=name, best="-" if best is None else f"{best:.6g}", refresh=True)
+
+        return update
+
+    def close(self) -> None:
+        """Remove the bar."""
+        if self.bar is not None:
+            self.bar.close()
+
+
 def stage_printer(quiet: bool) -> Callable[[str], None] | None:
     """Print each meshing phase on a terminal's stderr; None when quiet or not a terminal."""
     if quiet or not sys.stderr.isatty():
@@ -74,6 +102,12 @@ def run_scene(args: argparse.Namespace, stages: tuple[str, ...] | None = None) -
     scene = load_scene(args.scene, args.overrides)
     if stages is not None and "pack" in stages and len(stages) == 1:
         scene = dataclasses.replace(scene, mesh=None, report=False)
+    if scene.packing.method == "optimize":
+        starts = StartProgress(args.quiet, scene.packing.starts)
+        try:
+            return run(scene, args.out, None, stage_printer(args.quiet), starts.callback())
+        finally:
+            starts.close()
     progress = Progress(args.quiet)
     try:
         return run(scene, args.out, progress.callback(), stage_printer(args.quiet))
@@ -84,6 +118,11 @@ def run_scene(args: argparse.Namespace, stages: tuple[str, ...] | None = None) -
 def report_line(document: dict) -> str:
     """One-line summary of a metrics document."""
     cert = "certified" if document["certificate"]["ok"] else "CERTIFICATE FAILED"
+    if document.get("method") == "optimize":
+        box = " x ".join(f"{v:.5g}" for v in document["box"][1])
+        return (f"{document['n_particles']} particles in {box} = {document['box_volume']:.6g}, "
+                f"density {document['packing_density']:.4f}, solver {document['solver_status']}, "
+                f"{cert}, pack {document['timings']['pack']:.2f} s")
     return (f"{document['n_particles']} particles, density {document['packing_density']:.4f} "
             f"(bulk {document['bulk_density']:.4f}), mean coordination "
             f"{document['mean_coordination']:.3f}, {cert}, "

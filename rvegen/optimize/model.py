@@ -1,0 +1,389 @@
+"""The optimisation model: bodies as convex features, and one NLP round for IPOPT.
+
+A round is the paper's subproblem: the container, every body's centre and
+rotation increment, and one separating plane ``(w, beta)`` per neighbour pair
+are the variables; the constraints are support rows (``kernel.py``), one per
+feature and plane side or container face, and ``|w|^2 >= 1`` per plane. Moves
+are limited so that no pair outside the neighbour list can meet
+(``solver.py``). The objective is ``log(l w h)``, the log of the container
+volume: the same minimiser as ``l w h``, scaled to order one for IPOPT.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvegen.optimize import kernel as K
+from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: body frame of ``packing.npz`` -> internal frame: internal x is the symmetry axis.
+_CYCLIC = [np.eye(3)[:, [k % 3, (k + 1) % 3, (k + 2) % 3]] for k in range(3)]
+
+INF = 1e20
+
+
+@dataclass
+class Bodies:
+    """The bodies to pack, as features in an internal frame (axis of symmetry along x).
+
+    Attributes
+    ----------
+    kind, dims
+        As in ``packing.npz`` (``dims`` in the packing's body frame).
+    to_internal
+        ``(N, 3, 3)`` permutation ``P`` with ``R_internal = R_packing P``.
+    free_angles
+        ``(N, 3)`` whether each Euler increment is a variable (a spin about a
+        symmetry axis, or any rotation of a sphere, is not).
+    feat_type, feat_params, feat_body
+        One row per feature; ``body_feat_start``/``body_feat_count`` index them by body.
+    radius
+        Bounding radius about the centre, including the smoothing's reach
+        for the largest smoothing ``eps`` a round may use.
+    volume
+        Exact volume of each body.
+    """
+
+    kind: IntArray
+    dims: FloatArray
+    to_internal: FloatArray
+    free_angles: NDArray[np.bool_]
+    feat_type: IntArray
+    feat_params: FloatArray
+    feat_body: IntArray
+    body_feat_start: IntArray
+    body_feat_count: IntArray
+    radius: FloatArray
+    volume: FloatArray
+    eps: float
+
+    @property
+    def n(self) -> int:
+        """Number of bodies."""
+        return int(self.kind.shape[0])
+
+    @classmethod
+    def build(cls, kind: IntArray, dims: FloatArray, eps: float) -> Bodies:
+        """Features of bodies given by ``kind`` and ``dims`` (``packing.npz`` convention)."""
+        kind = np.asarray(kind, dtype=np.int64)
+        dims = np.asarray(dims, dtype=np.float64).reshape(-1, 3)
+        n = kind.shape[0]
+        to_internal = np.empty((n, 3, 3))
+        free = np.ones((n, 3), dtype=bool)
+        ftype: list[int] = []
+        fparams: list[list[float]] = []
+        fbody: list[int] = []
+        start = np.zeros(n, dtype=np.int64)
+        count = np.zeros(n, dtype=np.int64)
+        radius = np.empty(n)
+        volume = np.empty(n)
+        for b in range(n):
+            start[b] = len(ftype)
+            d = dims[b]
+            if kind[b] == TRUNCATED_CONE:
+                r1, r2, h = d
+                to_internal[b] = _CYCLIC[2]
+                free[b, 2] = False
+                ftype += [K.DISC_FEATURE, K.DISC_FEATURE]
+                fparams += [[-0.5 * h, r1, 0.0], [0.5 * h, r2, 0.0]]
+                fbody += [b, b]
+                radius[b] = math.hypot(max(r1, r2), 0.5 * h) + max(r1, r2) * eps
+                volume[b] = math.pi * h * (r1 * r1 + r1 * r2 + r2 * r2) / 3.0
+            elif kind[b] in (SPHERE, ELLIPSOID):
+                axes = np.full(3, d[0]) if kind[b] == SPHERE else d
+                unique = _unique_axis(axes)
+                to_internal[b] = _CYCLIC[unique if unique >= 0 else 0]
+                if unique >= 0:
+                    free[b, 2] = False
+                if np.ptp(axes) == 0.0:
+                    free[b, :] = False
+                ftype.append(K.ELLIPSOID_FEATURE)
+                fparams.append(list(axes @ to_internal[b]))
+                fbody.append(b)
+                radius[b] = float(axes.max())
+                volume[b] = 4.0 / 3.0 * math.pi * float(np.prod(axes))
+            else:
+                raise ValueError(f"unknown body kind {kind[b]}")
+            count[b] = len(ftype) - start[b]
+        return cls(kind, dims, to_internal, free, np.array(ftype, dtype=np.int64),
+                   np.array(fparams, dtype=np.float64), np.array(fbody, dtype=np.int64),
+                   start, count, radius, volume, float(eps))
+
+    def internal_rotation(self, rotation: FloatArray) -> FloatArray:
+        """Packing rotations (body to world) to internal ones."""
+        return np.einsum("nij,njk->nik", rotation, self.to_internal)
+
+    def packing_rotation(self, internal: FloatArray) -> FloatArray:
+        """Internal rotations back to the packing's body frame."""
+        return np.einsum("nij,nkj->nik", internal, self.to_internal)
+
+
+def _unique_axis(axes: FloatArray) -> int:
+    """The axis whose semi-axis differs from the two equal others, else -1."""
+    for k in range(3):
+        others = [axes[(k + 1) % 3], axes[(k + 2) % 3]]
+        if others[0] == others[1] and axes[k] != others[0]:
+            return k
+    return -1
+
+
+BOX_MODES = {"cuboid": [0, 1, 2], "cube": [0, 0, 0], "base": [-1, -1, 0]}
+
+
+@dataclass
+class Round:
+    """One NLP: variable layout, bounds, rows and their sparsity (see the module docstring)."""
+
+    bodies: Bodies
+    mode: str
+    fixed_base: tuple[float, float]
+    centers: FloatArray
+    R0: FloatArray
+    box: FloatArray
+    pairs: IntArray
+    normals: FloatArray
+    offsets: FloatArray  # plane offsets: w . x = offset
+    gap: float
+    move: float
+    max_turn: float
+    eps: float = -1.0  # smoothing of the disc support in this round; < 0: the bodies' own
+
+    def __post_init__(self) -> None:
+        if self.eps < 0:
+            self.eps = self.bodies.eps
+        b = self.bodies
+        n, q = b.n, self.pairs.shape[0]
+        self.box_var = np.array(BOX_MODES[self.mode], dtype=np.int64)
+        self.nbox = int(self.box_var.max()) + 1
+        self.cvar = self.nbox + 3 * np.arange(n, dtype=np.int64)
+        self.avar = self.nbox + 3 * n + 3 * np.arange(n, dtype=np.int64)
+        self.wvar = self.nbox + 6 * n + 3 * np.arange(q, dtype=np.int64)
+        self.bvar = self.nbox + 6 * n + 3 * q + np.arange(q, dtype=np.int64)
+        self.nvar = self.nbox + 6 * n + 4 * q
+        if q:
+            self.anchor = 0.5 * (self.centers[self.pairs[:, 0]] + self.centers[self.pairs[:, 1]])
+        else:
+            self.anchor = np.zeros((1, 3))
+        self._rows()
+        self._structure()
+
+    # -- layout ---------------------------------------------------------------
+    def _rows(self) -> None:
+        b = self.bodies
+        feat, mode, direction, sign, gamma, tcoef, tvar = [], [], [], [], [], [], []
+        fixed = {0: self.fixed_base[0], 1: self.fixed_base[1]}
+        for f in range(b.feat_type.shape[0]):
+            for k in range(3):
+                for s in (-1.0, 1.0):
+                    feat.append(f)
+                    mode.append(K.AXIS_ROW)
+                    direction.append(k)
+                    sign.append(s)
+                    var = int(self.box_var[k])
+                    if s < 0:
+                        gamma.append(self.gap)
+                        tcoef.append(0.0)
+                        tvar.append(-1)
+                    elif var < 0:
+                        gamma.append(self.gap - fixed[k])
+                        tcoef.append(0.0)
+                        tvar.append(-1)
+                    else:
+                        gamma.append(self.gap)
+                        tcoef.append(-1.0)
+                        tvar.append(var)
+        for p, (i, j) in enumerate(self.pairs):
+            for body, s in ((i, 1.0), (j, -1.0)):
+                for f in range(b.body_feat_start[body], b.body_feat_start[body] + b.body_feat_count[body]):
+                    feat.append(f)
+                    mode.append(K.PLANE_ROW)
+                    direction.append(p)
+                    sign.append(s)
+                    gamma.append(0.5 * self.gap)
+                    tcoef.append(-s)
+                    tvar.append(int(self.bvar[p]))
+        self.row_feat = np.array(feat, dtype=np.int64)
+        self.row_mode = np.array(mode, dtype=np.int64)
+        self.row_dir = np.array(direction, dtype=np.int64)
+        self.row_sign = np.array(sign, dtype=np.float64)
+        self.row_gamma = np.array(gamma, dtype=np.float64)
+        self.row_tcoef = np.array(tcoef, dtype=np.float64)
+        self.row_tvar = np.array(tvar, dtype=np.int64)
+        self.m_support = len(feat)
+        self.m = self.m_support + self.pairs.shape[0]
+
+    def _slot_vars(self) -> IntArray:
+        """(M, 10) variable index of each Jacobian slot of the support rows, -1 if absent."""
+        body = self.bodies.feat_body[self.row_feat]
+        slots = np.full((self.m_support, K.N_SLOTS), -1, dtype=np.int64)
+        slots[:, 0:3] = self.cvar[body][:, None] + np.arange(3)
+        slots[:, 3:6] = self.avar[body][:, None] + np.arange(3)
+        plane = self.row_mode == K.PLANE_ROW
+        if np.any(plane):
+            slots[plane, 6:9] = self.wvar[self.row_dir[plane]][:, None] + np.arange(3)
+        slots[:, 9] = self.row_tvar
+        return slots
+
+    def _structure(self) -> None:
+        slots = self._slot_vars()
+        self.slots = slots
+        mask = slots >= 0
+        rows = np.broadcast_to(np.arange(self.m_support)[:, None], slots.shape)
+        q = self.pairs.shape[0]
+        norm_rows = self.m_support + np.repeat(np.arange(q), 3)
+        norm_cols = (self.wvar[:, None] + np.arange(3)).ravel()
+        self.jac_mask = mask
+        self.jac_rows = np.concatenate([rows[mask], norm_rows])
+        self.jac_cols = np.concatenate([slots[mask], norm_cols])
+        # Hessian: lower triangle of the (c, theta, w) blocks that are not zero.
+        pairs_ij = [(i, j) for i in range(9) for j in range(i + 1) if not (i < 6 and j < 3)]
+        pairs_ij = [(i, j) for i, j in pairs_ij if not (i >= 6 and j < 3 and i - 6 != j)]
+        self.hess_ij = np.array(pairs_ij, dtype=np.int64)
+        gi = slots[:, self.hess_ij[:, 0]]
+        gj = slots[:, self.hess_ij[:, 1]]
+        valid = (gi >= 0) & (gj >= 0)
+        hi, hj = np.maximum(gi, gj)[valid], np.minimum(gi, gj)[valid]
+        box_vars = np.unique(self.box_var[self.box_var >= 0])
+        bi = [int(a) for a in box_vars]
+        obj_i = np.array(bi, dtype=np.int64)
+        keys = np.concatenate([hi * self.nvar + hj, norm_cols * self.nvar + norm_cols,
+                               obj_i * self.nvar + obj_i])
+        unique, inverse = np.unique(keys, return_inverse=True)
+        self.hess_valid = valid
+        self.hess_rows = unique // self.nvar
+        self.hess_cols = unique % self.nvar
+        n_rows_entries = int(valid.sum())
+        self.hess_inv_rows = inverse[:n_rows_entries]
+        self.hess_inv_norm = inverse[n_rows_entries:n_rows_entries + norm_cols.shape[0]]
+        self.hess_inv_obj = inverse[n_rows_entries + norm_cols.shape[0]:]
+        self.obj_vars = obj_i
+
+    # -- start and bounds -----------------------------------------------------
+    def x0(self) -> FloatArray:
+        """The round's starting point: current state, zero rotation increments."""
+        x = np.zeros(self.nvar)
+        for k in range(3):
+            if self.box_var[k] >= 0:
+                x[self.box_var[k]] = self.box[k]
+        x[self.nbox:self.nbox + 3 * self.bodies.n] = self.centers.ravel()
+        q = self.pairs.shape[0]
+        x[self.nbox + 6 * self.bodies.n:self.nbox + 6 * self.bodies.n + 3 * q] = self.normals.ravel()
+        if q:
+            x[self.bvar] = self.offsets - np.einsum("ij,ij->i", self.normals, self.anchor)
+        return x
+
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Variable bounds: move limits on centres and angles, free planes, positive edges."""
+        lo = np.full(self.nvar, -INF)
+        hi = np.full(self.nvar, INF)
+        lo[:self.nbox] = 1e-9
+        n = self.bodies.n
+        c = self.centers.ravel()
+        lo[self.nbox:self.nbox + 3 * n] = c - self.move
+        hi[self.nbox:self.nbox + 3 * n] = c + self.move
+        turn = np.where(self.bodies.free_angles, self.max_turn, 0.0).ravel()
+        lo[self.nbox + 3 * n:self.nbox + 6 * n] = -turn
+        hi[self.nbox + 3 * n:self.nbox + 6 * n] = turn
+        return lo, hi
+
+    def constraint_bounds(self) -> tuple[FloatArray, FloatArray]:
+        """Support rows are ``<= 0``; plane normals are unit vectors, ``1 - |w|^2 = 0``.
+
+        (With ``|w|^2 >= 1`` alone the rows are homogeneous in ``(w, beta)``
+        and the planes could scale up without bound: IPOPT then wanders.)
+        """
+        lo = np.full(self.m, -INF)
+        lo[self.m_support:] = 0.0
+        return lo, np.zeros(self.m)
+
+    # -- evaluation -----------------------------------------------------------
+    def lengths(self, x: FloatArray) -> FloatArray:
+        """The container edges at ``x``."""
+        fixed = np.array([self.fixed_base[0], self.fixed_base[1], 0.0])
+        return np.where(self.box_var >= 0, x[np.maximum(self.box_var, 0)], fixed)
+
+    def evaluate(self, x: FloatArray, jac: bool, hess: bool):
+        """Support-row values, Jacobian slots and Hessian blocks at ``x``."""
+        m = self.m_support
+        val = np.empty(m)
+        jv = np.empty((m, K.N_SLOTS)) if jac else np.empty((0, K.N_SLOTS))
+        hv = np.empty((m, 9, 9)) if hess else np.empty((0, 9, 9))
+        b = self.bodies
+        K.eval_support_rows(x, self.cvar, self.avar, self.wvar, self.anchor, self.R0, b.feat_type, b.feat_params,
+                            b.feat_body, self.row_feat, self.row_mode, self.row_dir, self.row_sign,
+                            self.row_gamma, self.row_tcoef, self.row_tvar, self.eps, jac, hess, val, jv, hv)
+        return val, jv, hv
+
+    def normals_of(self, x: FloatArray) -> FloatArray:
+        """The plane normals at ``x``, (Q, 3)."""
+        q = self.pairs.shape[0]
+        start = self.nbox + 6 * self.bodies.n
+        return x[start:start + 3 * q].reshape(q, 3)
+
+    def objective(self, x: FloatArray) -> float:
+        """``log(l w h)``."""
+        return float(np.sum(np.log(self.lengths(x))))
+
+    def gradient(self, x: FloatArray) -> FloatArray:
+        """Gradient of the objective."""
+        g = np.zeros(self.nvar)
+        lengths = self.lengths(x)
+        for k in range(3):
+            if self.box_var[k] >= 0:
+                g[self.box_var[k]] += 1.0 / lengths[k]
+        return g
+
+    def constraints(self, x: FloatArray) -> FloatArray:
+        """All rows: support rows, then ``1 - |w|^2``."""
+        val, _, _ = self.evaluate(x, False, False)
+        w = self.normals_of(x)
+        return np.concatenate([val, 1.0 - np.einsum("ij,ij->i", w, w)])
+
+    def jacobian(self, x: FloatArray) -> FloatArray:
+        """Jacobian values in the order of :meth:`jacobianstructure`."""
+        _, jv, _ = self.evaluate(x, True, False)
+        return np.concatenate([jv[self.jac_mask], (-2.0 * self.normals_of(x)).ravel()])
+
+    def jacobianstructure(self) -> tuple[IntArray, IntArray]:
+        """Rows and columns of the Jacobian's non-zeros."""
+        return self.jac_rows, self.jac_cols
+
+    def hessian(self, x: FloatArray, lagrange: FloatArray, obj_factor: float) -> FloatArray:
+        """Lower triangle of the Lagrangian's Hessian, in the order of :meth:`hessianstructure`."""
+        _, _, hv = self.evaluate(x, True, True)
+        lam = lagrange[:self.m_support]
+        blocks = hv[:, self.hess_ij[:, 0], self.hess_ij[:, 1]] * lam[:, None]
+        out = np.bincount(self.hess_inv_rows, weights=blocks[self.hess_valid],
+                          minlength=self.hess_rows.shape[0])
+        lam_norm = np.repeat(lagrange[self.m_support:], 3)
+        out += np.bincount(self.hess_inv_norm, weights=-2.0 * lam_norm, minlength=out.shape[0])
+        lengths = self.lengths(x)
+        obj = np.zeros(self.obj_vars.shape[0])
+        for k in range(3):
+            var = self.box_var[k]
+            if var >= 0:
+                obj[np.searchsorted(self.obj_vars, var)] += -1.0 / lengths[k] ** 2
+        out += np.bincount(self.hess_inv_obj, weights=obj_factor * obj, minlength=out.shape[0])
+        return out
+
+    def hessianstructure(self) -> tuple[IntArray, IntArray]:
+        """Rows and columns of the Hessian's lower triangle."""
+        return self.hess_rows, self.hess_cols
+
+    # -- result ---------------------------------------------------------------
+    def unpack(self, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Centres, rotations, box edges, plane normals and offsets at ``x``."""
+        n = self.bodies.n
+        centers = x[self.nbox:self.nbox + 3 * n].reshape(n, 3).copy()
+        angles = x[self.nbox + 3 * n:self.nbox + 6 * n].reshape(n, 3)
+        rot = np.array([self.R0[k] @ K.euler(angles[k]) for k in range(n)]).reshape(n, 3, 3)
+        w = self.normals_of(x).copy()
+        beta = x[self.bvar] + (np.einsum("ij,ij->i", w, self.anchor) if w.shape[0] else 0.0)
+        return centers, rot, self.lengths(x), w, beta

@@ -1,0 +1,323 @@
+"""Multistart local optimisation with the paper's decomposition, through cyipopt.
+
+For each start (``starts.py``) the container is shrunk by rounds. A round
+takes the pairs whose bounding spheres are less than ``delta`` apart (the
+neighbour list), limits every centre's move to ``(delta - gap) / (2 sqrt 3)``
+per coordinate, so that no pair outside the list can come closer than the
+gap, and solves that NLP (``model.Round``) with IPOPT from the current
+layout. A round whose result is not feasible to ``safety`` is rejected and
+the move limit halved. Rounds stop when the volume gains less than
+``round_tol`` relative, when the start's share of ``time_limit`` is spent, or
+when no move is left.
+
+Every start and every start's result is certified by :mod:`rvegen.verify`
+(independent of the plane variables); the best certified layout is kept and
+handed to ``on_best`` at once, so a run stopped early (time limit, Ctrl-C)
+keeps it. A start is itself a candidate, so the result is never worse than
+the best start.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvegen.optimize import kernel as K
+from rvegen.optimize.model import Bodies, Round
+from rvegen.optimize.starts import Start, ordered_starts, random_start
+from rvegen.packing import Packing
+
+FloatArray = NDArray[np.float64]
+
+__all__ = ["Options", "OptimizeResult", "optimise", "to_packing"]
+
+PRINT_LEVEL = 0  # IPOPT output, for debugging
+
+
+@dataclass(frozen=True)
+class Options:
+    """Settings of the optimiser (scene keys of ``[packing]``; ``docs/scene.md``)."""
+
+    starts: int = 10
+    time_limit: float = 60.0
+    gap: float = 0.0
+    seed: int = 0
+    container: str = "cuboid"           # "cuboid", "cube", "base"
+    base: tuple[float, float] | None = None
+    neighbour_factor: float = 1.0        # delta = factor x median bounding radius
+    tol: float = 1e-7                    # IPOPT tol
+    round_tol: float = 1e-4
+    max_rounds: int = 200
+    max_iter: int = 500                  # IPOPT iterations per round
+    hessian: str = "exact"               # or "lbfgs"
+    smoothing: float = 1e-3              # eps of the disc support, final
+    smoothing_start: float = 0.1         # eps of the first round; x0.3 per round down to ``smoothing``
+    max_turn: float = 0.5                # rad per round
+    ordered: bool = True                 # try the ordered starts first
+    rotate: bool = True                  # rotations are variables (the scene's ``rotations``)
+
+
+@dataclass
+class Layout:
+    """A feasible state: centres, internal rotations, container edges."""
+
+    centers: FloatArray
+    rotations: FloatArray
+    box: FloatArray
+
+    @property
+    def volume(self) -> float:
+        """Container volume."""
+        return float(np.prod(self.box))
+
+
+@dataclass
+class OptimizeResult:
+    """What :func:`optimise` found."""
+
+    best: Layout | None
+    status: str
+    best_start: int
+    history: list[dict[str, Any]] = field(default_factory=list)
+    starts: list[dict[str, Any]] = field(default_factory=list)
+    seconds: float = 0.0
+
+
+def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: list[str],
+               extras: dict[str, Any] | None = None) -> Packing:
+    """A layout as a :class:`Packing` in the box ``[0, L]``."""
+    return Packing(
+        box=np.array([np.zeros(3), layout.box]),
+        periodic=np.zeros(3, dtype=bool),
+        kind=bodies.kind.copy(),
+        center=layout.centers.copy(),
+        rotation=bodies.packing_rotation(layout.rotations),
+        dims=bodies.dims.copy(),
+        phase=np.asarray(phase, dtype=np.int64),
+        population_names=list(names),
+        extras=dict(extras or {}),
+    )
+
+
+class _Interrupted(Exception):
+    pass
+
+
+class _NLP:
+    """cyipopt's problem interface over a :class:`Round`, caching evaluations by ``x``."""
+
+    def __init__(self, rnd: Round, deadline: float):
+        self.rnd = rnd
+        self.deadline = deadline
+        self.iterations = 0
+        self.interrupted = False
+
+    def objective(self, x):
+        return self.rnd.objective(x)
+
+    def gradient(self, x):
+        return self.rnd.gradient(x)
+
+    def constraints(self, x):
+        return self.rnd.constraints(x)
+
+    def jacobian(self, x):
+        return self.rnd.jacobian(x)
+
+    def jacobianstructure(self):
+        return self.rnd.jacobianstructure()
+
+    def hessian(self, x, lagrange, obj_factor):
+        return self.rnd.hessian(x, lagrange, obj_factor)
+
+    def hessianstructure(self):
+        return self.rnd.hessianstructure()
+
+    def intermediate(self, *args):
+        self.iterations = int(args[1])
+        return time.perf_counter() < self.deadline and not self.interrupted
+
+
+def _neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.int64]:
+    from scipy.spatial import cKDTree
+
+    n = layout.centers.shape[0]
+    if n < 2:
+        return np.zeros((0, 2), dtype=np.int64)
+    tree = cKDTree(layout.centers)
+    pairs = tree.query_pairs(2.0 * float(radius.max()) + delta, output_type="ndarray").astype(np.int64)
+    if pairs.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    pairs.sort(axis=1)
+    d = np.linalg.norm(layout.centers[pairs[:, 1]] - layout.centers[pairs[:, 0]], axis=1)
+    pairs = pairs[d - radius[pairs[:, 0]] - radius[pairs[:, 1]] < delta]
+    order = np.lexsort((pairs[:, 1], pairs[:, 0]))
+    return pairs[order]
+
+
+def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
+            known: dict[tuple[int, int], tuple[FloatArray, float]], eps: float) -> tuple[FloatArray, FloatArray]:
+    """Plane normals and offsets: kept for known pairs, found by margin ascent for new ones."""
+    q = pairs.shape[0]
+    normals = np.empty((q, 3))
+    offsets = np.empty(q)
+    new = []
+    for p, (i, j) in enumerate(pairs):
+        hit = known.get((int(i), int(j)))
+        if hit is not None:
+            normals[p], offsets[p] = hit
+        else:
+            new.append(p)
+    if new:
+        idx = np.array(new, dtype=np.int64)
+        d = layout.centers[pairs[idx, 1]] - layout.centers[pairs[idx, 0]]
+        norm = np.linalg.norm(d, axis=1)
+        guess = np.where(norm[:, None] > 1e-12, d / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+        off = np.empty(idx.size)
+        K.pair_margins(layout.centers, layout.rotations, bodies.feat_type, bodies.feat_params,
+                       bodies.feat_body, bodies.body_feat_start, bodies.body_feat_count,
+                       pairs[idx, 0], pairs[idx, 1], guess, off, eps, 200)
+        normals[idx], offsets[idx] = guess, off
+    return normals, offsets
+
+
+def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float,
+                 gap: float, safety: float, deadline: float, nlp_holder: list,
+                 eps: float) -> tuple[Layout, dict, dict]:
+    import cyipopt
+
+    pairs = _neighbours(layout, bodies.radius, delta)
+    normals, offsets = _planes(bodies, layout, pairs, known, eps)
+    move = max(delta - gap, 0.0) / (2.0 * math.sqrt(3.0))
+    base = opts.base if opts.base is not None else (0.0, 0.0)
+    rnd = Round(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,
+                pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0, eps)
+    lo, hi = rnd.bounds()
+    cl, cu = rnd.constraint_bounds()
+    nlp = _NLP(rnd, deadline)
+    nlp_holder[:] = [nlp]
+    problem = cyipopt.Problem(n=rnd.nvar, m=rnd.m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
+    for key, value in (("print_level", PRINT_LEVEL), ("sb", "yes"), ("tol", opts.tol),
+                       ("constr_viol_tol", 0.1 * safety), ("acceptable_tol", 1e-5),
+                       ("max_iter", opts.max_iter), ("mu_strategy", "adaptive"),
+                       ("bound_relax_factor", 0.0), ("honor_original_bounds", "yes"),
+                       ("bound_push", 1e-6), ("bound_frac", 1e-6),
+                       ("max_wall_time", max(deadline - time.perf_counter(), 0.05))):
+        problem.add_option(key, value)
+    if opts.hessian == "lbfgs":
+        problem.add_option("hessian_approximation", "limited-memory")
+        problem.add_option("limited_memory_initialization", "constant")
+    x, info = problem.solve(rnd.x0())
+    g = np.asarray(info["g"])
+    support_violation = float(np.max(g[:rnd.m_support], initial=-np.inf))
+    norm_violation = float(np.max(g[rnd.m_support:], initial=-np.inf))
+    centers, rot, box, w, beta = rnd.unpack(x)
+    ok = (np.all(np.isfinite(x)) and support_violation <= 0.5 * safety and norm_violation <= 1e-9)
+    stats = {"status": int(info["status"]), "iterations": nlp.iterations, "pairs": int(pairs.shape[0]),
+             "feasible": bool(ok), "violation": support_violation}
+    if not ok:
+        return layout, known, stats
+    planes = {(int(i), int(j)): (w[p], float(beta[p])) for p, (i, j) in enumerate(pairs)}
+    return Layout(centers, rot, box), planes, stats
+
+
+def optimise(bodies: Bodies, opts: Options,
+             certify: Callable[[Layout], tuple[bool, str]],
+             on_best: Callable[[Layout, dict[str, Any]], None] | None = None,
+             progress: Callable[[int, int, float | None, str], None] | None = None,
+             history: list[dict[str, Any]] | None = None) -> OptimizeResult:
+    """Multistart: ordered starts first, then random ones; rounds of IPOPT from each.
+
+    ``certify(layout)`` returns ``(ok, message)`` from the independent check;
+    ``on_best(layout, info)`` is called whenever a better certified layout is
+    found; ``progress(k, K, best_volume, phase)`` reports on the way.
+    """
+    started = time.perf_counter()
+    rng = np.random.default_rng(opts.seed)
+    scale = float(np.median(bodies.radius))
+    delta = opts.neighbour_factor * scale
+    safety = 1e-7 * scale
+    gap = opts.gap
+    result = OptimizeResult(None, "no start", -1, history if history is not None else [])
+    ordered = ordered_starts(bodies, gap, opts.container, opts.base) if opts.ordered else []
+    total = max(opts.starts, 1)
+    nlp_holder: list = []
+
+    def consider(layout: Layout, k: int, what: str) -> bool:
+        ok, message = certify(layout)
+        entry = {"start": k, "phase": what, "volume": layout.volume, "certified": ok,
+                 "time": time.perf_counter() - started}
+        if not ok:
+            entry["failure"] = message
+        result.history.append(entry)
+        if ok and (result.best is None or layout.volume < result.best.volume * (1 - 1e-12)):
+            result.best, result.best_start = layout, k
+            if on_best is not None:
+                on_best(layout, entry)
+        return ok
+
+    try:
+        for k in range(total):
+            now = time.perf_counter()
+            remaining = opts.time_limit - (now - started)
+            if remaining <= 0:
+                result.status = "time limit"
+                break
+            deadline = now + remaining / (total - k)
+            if k < len(ordered):
+                start: Start = ordered[k]
+            else:
+                start = random_start(bodies, gap, opts.container, opts.base, rng, name=f"random {k + 1}",
+                                     rotate=opts.rotate)
+            layout = Layout(start.centers, start.rotations, start.box)
+            if progress is not None:
+                progress(k, total, None if result.best is None else result.best.volume, start.name)
+            info: dict[str, Any] = {"start": k, "name": start.name, "start_volume": layout.volume,
+                                    "rounds": 0, "iterations": 0, "rejected_rounds": 0}
+            if not consider(layout, k, "start"):
+                info["status"] = "start not certified"
+                result.starts.append(info)
+                continue
+            known: dict = {}
+            step_delta = delta
+            eps = max(opts.smoothing_start, opts.smoothing)
+            for _ in range(opts.max_rounds):
+                if time.perf_counter() >= deadline or step_delta < 1e-6 * scale:
+                    break
+                before = layout.volume
+                new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta + gap, gap,
+                                                  safety, deadline, nlp_holder, eps)
+                info["rounds"] += 1
+                info["iterations"] += stats["iterations"]
+                if nlp_holder and nlp_holder[0].interrupted:
+                    raise KeyboardInterrupt
+                if not stats["feasible"] or new.volume > before * (1 + 1e-12):
+                    info["rejected_rounds"] += 1
+                    step_delta *= 0.5
+                    continue
+                layout, known = new, planes
+                result.history.append({"start": k, "phase": "round", "volume": layout.volume,
+                                       "time": time.perf_counter() - started, "smoothing": eps,
+                                       "iterations": stats["iterations"], "pairs": stats["pairs"]})
+                if eps > opts.smoothing:
+                    eps = max(0.3 * eps, opts.smoothing)  # smaller supports: still feasible
+                elif (before - layout.volume) < opts.round_tol * before:
+                    break
+            info["end_volume"] = layout.volume
+            info["certified"] = consider(layout, k, "result")
+            info["seconds"] = time.perf_counter() - now
+            result.starts.append(info)
+        else:
+            result.status = "done"
+    except KeyboardInterrupt:
+        result.status = "interrupted"
+    if result.best is None and result.status == "done":
+        result.status = "no certified layout"
+    result.seconds = time.perf_counter() - started
+    return result
