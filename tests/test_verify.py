@@ -219,11 +219,13 @@ def test_many_spheres_in_a_layered_bed() -> None:
     assert certify(unit_spheres(center, box)).details["unstable_indices"] == [len(center) - 1]
 
 
-def test_only_spheres_can_be_certified() -> None:
+def test_bodies_are_certified_only_in_a_closed_box() -> None:
     packing = pyramid()
     packing.kind[2] = TRUNCATED_CONE
-    with pytest.raises(InputError, match="only sphere packings"):
+    with pytest.raises(InputError, match="only in a closed box"):
         certify(packing)
+    with pytest.raises(InputError, match="spheres only"):
+        certify(packing, bodies=False)
     assert isinstance(certify_spheres(pyramid()), Certificate)
 
 

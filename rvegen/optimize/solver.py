@@ -231,10 +231,12 @@ def optimise(bodies: Bodies, opts: Options,
              certify: Callable[[Layout], tuple[bool, str]],
              on_best: Callable[[Layout, dict[str, Any]], None] | None = None,
              progress: Callable[[int, int, float | None, str], None] | None = None,
-             history: list[dict[str, Any]] | None = None) -> OptimizeResult:
+             history: list[dict[str, Any]] | None = None,
+             extra_starts: list[Start] | None = None) -> OptimizeResult:
     """Multistart: ordered starts first, then random ones; rounds of IPOPT from each.
 
-    ``certify(layout)`` returns ``(ok, message)`` from the independent check;
+    ``extra_starts`` are tried before the others (each counts as one of
+    ``opts.starts``). ``certify(layout)`` returns ``(ok, message)`` from the independent check;
     ``on_best(layout, info)`` is called whenever a better certified layout is
     found; ``progress(k, K, best_volume, phase)`` reports on the way.
     """
@@ -245,7 +247,9 @@ def optimise(bodies: Bodies, opts: Options,
     safety = 1e-7 * scale
     gap = opts.gap
     result = OptimizeResult(None, "no start", -1, history if history is not None else [])
-    ordered = ordered_starts(bodies, gap, opts.container, opts.base) if opts.ordered else []
+    ordered = list(extra_starts or [])
+    if opts.ordered:
+        ordered += ordered_starts(bodies, gap, opts.container, opts.base)
     total = max(opts.starts, 1)
     nlp_holder: list = []
 
