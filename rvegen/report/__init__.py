@@ -39,6 +39,40 @@ def _figure(name: str, caption: str) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
+def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: list[str]) -> str:
+    from rvegen.report import figures as fig
+    from rvegen.report import views
+
+    views.packing_view(packing, figures / "packing_3d.png")
+    for plane in ("xz", "yz", "xy"):
+        views.packing_view(packing, figures / f"packing_{plane}.png", size=(450, 450), camera=plane)
+    generator = metrics.get("generator", {})
+    fig.solver_history(generator, figures / "solver_history.png")
+    edges = metrics["box"][1]
+    rows = [("particles", _num("n_particles", metrics["n_particles"])),
+            ("packing density", _num("packing_density", metrics["packing_density"])),
+            ("container volume", _num("box_volume", metrics["box_volume"])),
+            ("container", " x ".join(_num(f"box.1.{k}", float(v)) for k, v in enumerate(edges))),
+            ("solver status", html.escape(str(metrics.get("solver_status")))),
+            ("best start", _num("generator.best_start", generator.get("best_start"))),
+            ("optimiser time", _num("generator.seconds", generator.get("seconds")) + " s")]
+    for name, count in metrics.get("count_by_population", {}).items():
+        rows.append((f"count, {name}", _num(f"count_by_population.{name}", count)))
+    cert = metrics.get("certificate", {})
+    rows.append(("certificate", "PASS" if cert.get("ok") else "FAIL"))
+    if metrics.get("solver_status") != "done":
+        warnings.append(f"the optimiser stopped early ({metrics.get('solver_status')}); the packing "
+                        "is the best certified one found by then")
+    starts = generator.get("starts", [])
+    table = _table([(f"{s['name']}", f"{s['start_volume']:.6g} &rarr; {s.get('end_volume', float('nan')):.6g}"
+                     f" ({s['rounds']} rounds, {s['iterations']} iterations)") for s in starts])
+    return ("<h2>Packing</h2>" + _table(rows)
+            + _figure("packing_3d.png", "the optimised layout and its container, coloured by population")
+            + "".join(_figure(f"packing_{p}.png", f"view onto the {p} plane") for p in ("xz", "yz", "xy"))
+            + _figure("solver_history.png", "container volume against time and iterations, per start")
+            + "<h3>Starts</h3>" + table)
+
+
 def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> str:
     from rvegen.report import figures as fig
     from rvegen.report import views
@@ -174,7 +208,10 @@ def build_report(out: str | os.PathLike) -> Path:
     if not metrics.get("certificate", {}).get("ok", True):
         warnings.append("packing certificate failed: " + "; ".join(
             metrics["certificate"].get("failures", [])))
-    sections = [_packing_section(out, figures, metrics, packing)]
+    if metrics.get("method") == "optimize":
+        sections = [_optimized_section(figures, metrics, packing, warnings)]
+    else:
+        sections = [_packing_section(out, figures, metrics, packing)]
     mesh_json = out / "mesh.json"
     if metrics.get("mesh_error"):
         warnings.append("the mesh stage failed: " + metrics["mesh_error"])

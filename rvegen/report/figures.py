@@ -53,6 +53,33 @@ def cross_section(packing: Packing, path: Path) -> Path:
     return _save(fig, path)
 
 
+def solver_history(generator: dict[str, Any], path: Path) -> Path:
+    """Container volume against time and against IPOPT iterations, one line per start."""
+    plt = _plt()
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4))
+    history = generator.get("history", [])
+    for k in sorted({h["start"] for h in history}):
+        rows = [h for h in history if h["start"] == k and h.get("certified", True)
+                and h["phase"] in ("start", "round")]
+        if not rows:
+            continue
+        name = next((s["name"] for s in generator.get("starts", []) if s["start"] == k), f"start {k + 1}")
+        colour = COLOURS[k % len(COLOURS)]
+        left.plot([h["time"] for h in rows], [h["volume"] for h in rows], "o-", ms=3, color=colour,
+                  label=name)
+        right.plot(np.cumsum([h.get("iterations", 0) for h in rows]), [h["volume"] for h in rows], "o-",
+                   ms=3, color=colour)
+    best = generator.get("box_volume")
+    for ax, label in ((left, "time (s)"), (right, "IPOPT iterations in the start")):
+        if best is not None:
+            ax.axhline(best, color="black", lw=0.8, ls="--")
+        ax.set_xlabel(label)
+        ax.set_ylabel("container volume")
+    left.legend(fontsize=7)
+    left.set_title("best so far: dashed")
+    return _save(fig, path)
+
+
 def coordination(metrics: dict[str, Any], path: Path) -> Path:
     """Fraction of spheres with each coordination number, per population (paper Fig. 7)."""
     plt = _plt()

@@ -29,9 +29,36 @@ def _box_outline(box: np.ndarray) -> Any:
                   ).outline()
 
 
+def _bodies_surface(packing: Packing, rows: np.ndarray) -> Any:
+    """Ellipsoids and truncated cones as one triangulated surface, in place."""
+    import pyvista as pv
+
+    from rvegen.packing import ELLIPSOID
+
+    sphere = pv.Sphere(radius=1.0, theta_resolution=24, phi_resolution=16)
+    cylinder = pv.Cylinder(center=(0, 0, 0), direction=(0, 0, 1), radius=1.0, height=1.0,
+                           resolution=32, capping=True).triangulate()
+    parts = []
+    for k in rows:
+        if packing.kind[k] == ELLIPSOID:
+            local = np.asarray(sphere.points) * packing.dims[k]
+            faces = sphere.faces
+        else:
+            r1, r2, h = packing.dims[k]
+            base = np.asarray(cylinder.points)
+            t = base[:, 2] + 0.5  # 0 at the bottom, 1 at the top
+            radius = r1 + (r2 - r1) * t
+            local = np.column_stack([base[:, 0] * radius, base[:, 1] * radius, base[:, 2] * h])
+            faces = cylinder.faces
+        world = local @ packing.rotation[k].T + packing.center[k]
+        parts.append(pv.PolyData(world, faces))
+    return pv.merge(parts) if len(parts) > 1 else parts[0]
+
+
 def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700),
                  camera: str = "iso") -> Path:
-    """Spheres coloured by population, with the container (paper Figs. 5a, 6a).
+    """Particles coloured by population, with the container (paper Figs. 5a, 6a; the
+    optimised layouts of Romanova et al., Figs. 1, 2).
 
     ``camera`` is ``"iso"``, or ``"xy"``, ``"xz"``, ``"yz"`` for orthographic views.
     """
@@ -39,6 +66,10 @@ def packing_view(packing: Packing, path: Path, size: tuple[int, int] = (700, 700
 
     plotter = _plotter(size)
     for phase in np.unique(packing.phase):
+        others = np.flatnonzero((packing.phase == phase) & (packing.kind != SPHERE))
+        if others.size:
+            plotter.add_mesh(_bodies_surface(packing, others), color=_COLOURS[int(phase) % len(_COLOURS)],
+                             smooth_shading=True)
         rows = np.flatnonzero((packing.phase == phase) & (packing.kind == SPHERE))
         if not rows.size:
             continue

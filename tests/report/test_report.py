@@ -28,7 +28,7 @@ def run_dir(tmp_path_factory, examples_dir=None):
 def _lookup(data, dotted):
     node = data
     for part in dotted.split("."):
-        node = node[part]
+        node = node[int(part)] if isinstance(node, list) else node[part]
     return node
 
 
@@ -84,3 +84,32 @@ def test_report_of_a_failed_mesh_stage_still_renders(tmp_path, monkeypatch, caps
 def test_report_needs_a_run_folder(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert "metrics.json" in capsys.readouterr().err
+
+
+@pytest.fixture(scope="module")
+def optimized_dir(tmp_path_factory):
+    from tests.conftest import ROOT
+
+    out = tmp_path_factory.mktemp("optimized")
+    scene = out / "scene.toml"
+    scene.write_text((ROOT / "examples" / "cones_1a.toml").read_text() + "\n[report]\n")
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--set", "packing.starts=2",
+                 "--set", "packing.time_limit=6"]) == 0
+    return out
+
+
+def test_optimized_report_shows_layout_container_and_history(optimized_dir):
+    from PIL import Image
+
+    page = (optimized_dir / "report.html").read_text()
+    images = re.findall(r'<img src="([^"]+)"', page)
+    assert "figures/solver_history.png" in images and "figures/packing_xy.png" in images
+    for name in images:
+        pixels = np.asarray(Image.open(optimized_dir / name).convert("L"), dtype=float)
+        assert pixels.std() > 5.0, name
+    metrics = json.loads((optimized_dir / "metrics.json").read_text())
+    found = re.findall(r'data-key="([^"]+)">([^<]+)<', page)
+    assert {"box_volume", "packing_density", "box.1.2"} <= {key for key, _ in found}
+    for key, text in found:
+        assert float(text) == pytest.approx(float(_lookup(metrics, key)), rel=1e-5), key
+    assert "<script" not in page

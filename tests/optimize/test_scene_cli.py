@@ -1,0 +1,118 @@
+"""Scenes for method 'optimize', and the command line on them."""
+
+import copy
+import json
+
+import numpy as np
+import pytest
+
+from rvegen.cli import main
+from rvegen.errors import SceneError
+from rvegen.packing import ELLIPSOID, TRUNCATED_CONE, load_packing
+from rvegen.scene import load_scene, parse_scene
+
+RAW = {
+    "container": {"shape": "cuboid"},
+    "population": [
+        {"name": "cones", "shape": "truncated_cone", "bottom_radius": 1.2, "top_radius": 1.0,
+         "height": 3.0, "count": 3},
+        {"name": "spheroids", "shape": "ellipsoid", "semi_axes": [2.0, 1.0, 1.0], "count": 2},
+        {"name": "balls", "shape": "sphere", "radius": 0.5, "count": 2},
+    ],
+    "packing": {"method": "optimize", "starts": 2, "time_limit": 5.0, "gap": 0.05, "seed": 3},
+}
+
+
+def _with(path: str, value):
+    raw = copy.deepcopy(RAW)
+    node = raw
+    parts = path.split(".")
+    for part in parts[:-1]:
+        node = node[int(part)] if isinstance(node, list) else node[part]
+    if value is None:
+        del node[parts[-1]]
+    else:
+        node[parts[-1]] = value
+    return raw
+
+
+def test_optimize_scene_parses():
+    scene = parse_scene(copy.deepcopy(RAW))
+    assert scene.container.shape == "cuboid" and scene.packing.starts == 2
+    assert scene.populations[0].dims == (1.2, 1.0, 3.0) and scene.populations[1].dims == (2.0, 1.0, 1.0)
+    assert scene.packing.gap == 0.05 and scene.packing.rotations is True
+    base = parse_scene(_with("container", {"size": [6.0, 5.0]}))
+    assert base.container.shape == "base" and base.container.size[:2] == (6.0, 5.0)
+
+
+@pytest.mark.parametrize("path, value, entry", [
+    ("population.0.count", None, "population.0.count"),
+    ("population.0.height", -1.0, "population.0.height"),
+    ("population.0.radius", 1.0, "population.0.radius"),
+    ("population.1.semi_axes", [2.0, 0.0, 1.0], "population.1.semi_axes"),
+    ("population.1.semi_axes", [2.0, 1.0], "population.1.semi_axes"),
+    ("population.2.height", 1.0, "population.2.height"),
+    ("population.2.radius", {"distribution": "normal", "mean": 1.0, "sigma": 0.1, "min": 0.5},
+     "population.2.radius"),
+    ("packing.trials", 4, "packing.trials"),
+    ("packing.starts", 0, "packing.starts"),
+    ("packing.gap", -0.1, "packing.gap"),
+    ("packing.hessian", "bfgs", "packing.hessian"),
+    ("packing.rotations", "yes", "packing.rotations"),
+    ("container.shape", "sphere", "container.shape"),
+    ("container.periodic", [True, False, False], "container.periodic"),
+    ("container.size", [1.0, 5.0], "container.size"),
+])
+def test_bad_optimize_entries_are_named(path, value, entry):
+    raw = _with(path, value)
+    if path == "container.size":
+        raw["container"].pop("shape")
+    with pytest.raises(SceneError) as err:
+        parse_scene(raw)
+    assert err.value.entry == entry
+
+
+def test_drop_refuses_other_shapes_and_optimize_keys():
+    raw = {"container": {"size": [20.0, 20.0, 50.0]},
+           "population": [{"shape": "ellipsoid", "semi_axes": [1.0, 1.0, 2.0]}],
+           "packing": {"method": "drop"}}
+    with pytest.raises(SceneError) as err:
+        parse_scene(raw)
+    assert err.value.entry == "population.0.shape"
+    raw["population"] = [{"radius": 1.0}]
+    raw["packing"]["starts"] = 3
+    with pytest.raises(SceneError) as err:
+        parse_scene(raw)
+    assert err.value.entry == "packing.starts"
+
+
+def test_run_and_check_an_optimised_packing(tmp_path, capsys):
+    scene = tmp_path / "scene.toml"
+    lines = ['[container]', 'shape = "cube"']
+    for pop in RAW["population"]:
+        lines.append("[[population]]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in pop.items()]
+    lines += ["[packing]"] + [f"{k} = {json.dumps(v)}" for k, v in RAW["packing"].items()]
+    scene.write_text("\n".join(lines) + "\n")
+    out = tmp_path / "out"
+    assert main(["run", str(scene), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "certified" in printed and "density" in printed
+    packing = load_packing(out / "packing.npz")
+    assert packing.n == 7 and not packing.periodic.any()
+    assert np.allclose(packing.box[1], packing.box[1, 0])  # a cube
+    assert packing.kind.tolist().count(TRUNCATED_CONE) == 3 and packing.kind.tolist().count(ELLIPSOID) == 2
+    assert packing.population_names == ["cones", "spheroids", "balls"]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["method"] == "optimize" and metrics["certificate"]["ok"]
+    assert metrics["box_volume"] == pytest.approx(float(np.prod(packing.box[1])))
+    assert metrics["solver_status"] in ("done", "time limit")
+    assert metrics["packing_density"] == pytest.approx(metrics["generator"]["density"])
+    assert main(["check", str(out / "packing.npz")]) == 0
+    assert "PASS" in capsys.readouterr().out
+
+
+def test_shipped_optimize_examples_load(examples):
+    for name in ("cones_1a.toml", "cones_1b.toml", "spheroids.toml"):
+        scene = load_scene(examples / name)
+        assert scene.packing.method == "optimize"
