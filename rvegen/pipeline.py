@@ -207,8 +207,10 @@ def run(scene: Scene, out: str | os.PathLike,
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    result = pack(scene, progress, on_best=lambda packing: packing.save(out / "packing.npz"),
-                  start_progress=start_progress)
+    def keep_best(packing: Packing) -> None:
+        packing.save(out / "packing.npz")
+
+    result = pack(scene, progress, on_best=keep_best, start_progress=start_progress)
     result.packing.save(out / "packing.npz")
     started = time.perf_counter()
     metrics = measure(result.packing, scene)

@@ -330,7 +330,8 @@ def _container(raw: dict[str, Any], method: str) -> Container:
         if table.has("size"):
             base = table.get("size")
             if (not isinstance(base, list) or len(base) != 2
-                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in base)):
+                    or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+                               for v in base)):
                 raise SceneError("container.size", "a fixed base [lx, ly] of two positive numbers for "
                                  "method 'optimize' (the height is optimised)", base)
             table.finish()

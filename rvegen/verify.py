@@ -397,7 +397,7 @@ def _polish(packing: Packing, i: int, j: int, n0: FloatArray) -> tuple[float, Fl
 
 
 def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
-                   restarts: int = 12, **_: object) -> Certificate:
+                   restarts: int = 12, **ignored: object) -> Certificate:
     """Check that convex bodies do not overlap and lie inside a closed box.
 
     Parameters
@@ -441,8 +441,8 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
     if not finite:
         certificate.ok = False
         certificate.checks.update({"no_overlap": False, "inside": False})
-        certificate.details.update({"max_overlap": float("inf"), "worst_pair": None,
-                                    "n_outside": packing.n, "outside_indices": list(range(min(packing.n, _SHOWN)))})
+        certificate.details.update({"max_overlap": float("inf"), "worst_pair": None, "n_outside": packing.n,
+                                    "outside_indices": list(range(min(packing.n, _SHOWN)))})
         certificate.failures.append("no_overlap: the packing holds non-finite centres or rotations")
         return certificate
     pairs = np.zeros((0, 2), dtype=np.int64)
@@ -486,13 +486,13 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
     outside = np.zeros((packing.n, 3), dtype=bool)
     reach_out = np.zeros(packing.n)
     everyone = np.arange(packing.n)
-    for k in range(3):
+    for axis in range(3):
         e = np.zeros((packing.n, 3))
-        e[:, k] = 1.0
+        e[:, axis] = 1.0
         top, _ = _body_support(packing, everyone, e)
         bottom, _ = _body_support(packing, everyone, -e)
-        beyond = np.maximum(top - hi[k], bottom + lo[k]) if packing.n else np.zeros(0)
-        outside[:, k] = beyond > tol
+        beyond = np.maximum(top - hi[axis], bottom + lo[axis]) if packing.n else np.zeros(0)
+        outside[:, axis] = beyond > tol
         reach_out = np.maximum(reach_out, beyond)
     rows = np.flatnonzero(outside.any(axis=1))
     shown = [int(k) for k in rows[:_SHOWN]]

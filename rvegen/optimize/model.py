@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from rvegen.optimize import kernel as K
+from rvegen.optimize import kernel as kn
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
 
 FloatArray = NDArray[np.float64]
@@ -91,7 +91,7 @@ class Bodies:
                 r1, r2, h = d
                 to_internal[b] = _CYCLIC[2]
                 free[b, 2] = False
-                ftype += [K.DISC_FEATURE, K.DISC_FEATURE]
+                ftype += [kn.DISC_FEATURE, kn.DISC_FEATURE]
                 fparams += [[-0.5 * h, r1, 0.0], [0.5 * h, r2, 0.0]]
                 fbody += [b, b]
                 radius[b] = math.hypot(max(r1, r2), 0.5 * h) + max(r1, r2) * eps
@@ -104,7 +104,7 @@ class Bodies:
                     free[b, 2] = False
                 if np.ptp(axes) == 0.0:
                     free[b, :] = False
-                ftype.append(K.ELLIPSOID_FEATURE)
+                ftype.append(kn.ELLIPSOID_FEATURE)
                 fparams.append(list(axes @ to_internal[b]))
                 fbody.append(b)
                 radius[b] = float(axes.max())
@@ -183,7 +183,7 @@ class Round:
             for k in range(3):
                 for s in (-1.0, 1.0):
                     feat.append(f)
-                    mode.append(K.AXIS_ROW)
+                    mode.append(kn.AXIS_ROW)
                     direction.append(k)
                     sign.append(s)
                     var = int(self.box_var[k])
@@ -203,7 +203,7 @@ class Round:
             for body, s in ((i, 1.0), (j, -1.0)):
                 for f in range(b.body_feat_start[body], b.body_feat_start[body] + b.body_feat_count[body]):
                     feat.append(f)
-                    mode.append(K.PLANE_ROW)
+                    mode.append(kn.PLANE_ROW)
                     direction.append(p)
                     sign.append(s)
                     gamma.append(0.5 * self.gap)
@@ -222,10 +222,10 @@ class Round:
     def _slot_vars(self) -> IntArray:
         """(M, 10) variable index of each Jacobian slot of the support rows, -1 if absent."""
         body = self.bodies.feat_body[self.row_feat]
-        slots = np.full((self.m_support, K.N_SLOTS), -1, dtype=np.int64)
+        slots = np.full((self.m_support, kn.N_SLOTS), -1, dtype=np.int64)
         slots[:, 0:3] = self.cvar[body][:, None] + np.arange(3)
         slots[:, 3:6] = self.avar[body][:, None] + np.arange(3)
-        plane = self.row_mode == K.PLANE_ROW
+        plane = self.row_mode == kn.PLANE_ROW
         if np.any(plane):
             slots[plane, 6:9] = self.wvar[self.row_dir[plane]][:, None] + np.arange(3)
         slots[:, 9] = self.row_tvar
@@ -313,10 +313,11 @@ class Round:
         """Support-row values, Jacobian slots and Hessian blocks at ``x``."""
         m = self.m_support
         val = np.empty(m)
-        jv = np.empty((m, K.N_SLOTS)) if jac else np.empty((0, K.N_SLOTS))
+        jv = np.empty((m, kn.N_SLOTS)) if jac else np.empty((0, kn.N_SLOTS))
         hv = np.empty((m, 9, 9)) if hess else np.empty((0, 9, 9))
         b = self.bodies
-        K.eval_support_rows(x, self.cvar, self.avar, self.wvar, self.anchor, self.R0, b.feat_type, b.feat_params,
+        kn.eval_support_rows(x, self.cvar, self.avar, self.wvar, self.anchor, self.R0, b.feat_type,
+                             b.feat_params,
                             b.feat_body, self.row_feat, self.row_mode, self.row_dir, self.row_sign,
                             self.row_gamma, self.row_tcoef, self.row_tvar, self.eps, jac, hess, val, jv, hv)
         return val, jv, hv
@@ -371,7 +372,7 @@ class Round:
             if var >= 0:
                 obj[np.searchsorted(self.obj_vars, var)] += -1.0 / lengths[k] ** 2
         out += np.bincount(self.hess_inv_obj, weights=obj_factor * obj, minlength=out.shape[0])
-        return out
+        return np.asarray(out, dtype=np.float64)
 
     def hessianstructure(self) -> tuple[IntArray, IntArray]:
         """Rows and columns of the Hessian's lower triangle."""
@@ -383,7 +384,7 @@ class Round:
         n = self.bodies.n
         centers = x[self.nbox:self.nbox + 3 * n].reshape(n, 3).copy()
         angles = x[self.nbox + 3 * n:self.nbox + 6 * n].reshape(n, 3)
-        rot = np.array([self.R0[k] @ K.euler(angles[k]) for k in range(n)]).reshape(n, 3, 3)
+        rot = np.array([self.R0[k] @ kn.euler(angles[k]) for k in range(n)]).reshape(n, 3, 3)
         w = self.normals_of(x).copy()
         beta = x[self.bvar] + (np.einsum("ij,ij->i", w, self.anchor) if w.shape[0] else 0.0)
         return centers, rot, self.lengths(x), w, beta

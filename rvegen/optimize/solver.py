@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rvegen.optimize import kernel as K
+from rvegen.optimize import kernel as kn
 from rvegen.optimize.model import Bodies, Round
 from rvegen.optimize.starts import Start, ordered_starts, random_start
 from rvegen.packing import Packing
@@ -105,10 +105,6 @@ def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: 
     )
 
 
-class _Interrupted(Exception):
-    pass
-
-
 class _NLP:
     """cyipopt's problem interface over a :class:`Round`, caching evaluations by ``x``."""
 
@@ -162,7 +158,8 @@ def _neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.
 
 
 def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
-            known: dict[tuple[int, int], tuple[FloatArray, float]], eps: float) -> tuple[FloatArray, FloatArray]:
+            known: dict[tuple[int, int], tuple[FloatArray, float]],
+            eps: float) -> tuple[FloatArray, FloatArray]:
     """Plane normals and offsets: kept for known pairs, found by margin ascent for new ones."""
     q = pairs.shape[0]
     normals = np.empty((q, 3))
@@ -180,7 +177,7 @@ def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
         norm = np.linalg.norm(d, axis=1)
         guess = np.where(norm[:, None] > 1e-12, d / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
         off = np.empty(idx.size)
-        K.pair_margins(layout.centers, layout.rotations, bodies.feat_type, bodies.feat_params,
+        kn.pair_margins(layout.centers, layout.rotations, bodies.feat_type, bodies.feat_params,
                        bodies.feat_body, bodies.body_feat_start, bodies.body_feat_count,
                        pairs[idx, 0], pairs[idx, 1], guess, off, eps, 200)
         normals[idx], offsets[idx] = guess, off

@@ -99,9 +99,10 @@ def _layouts(bodies: Bodies, body: int, gap: float, margin: float) -> list[_Layo
             continue
         seen.add(key)
         a = world * inflate
-        ext = tuple(float(v) for v in world * inflate + gap + margin)
+        reach = world * inflate + gap + margin
+        ext = (float(reach[0]), float(reach[1]), float(reach[2]))
         for pattern, s in (("all", 2.0), ("fcc", math.sqrt(2.0)), ("bcc", 2.0 / math.sqrt(3.0))):
-            out.append(_Layout((s * a[0], s * a[1], s * a[2]), ext, pattern, rot, None))  # type: ignore[arg-type]
+            out.append(_Layout((s * a[0], s * a[1], s * a[2]), ext, pattern, rot, None))
     return out
 
 
@@ -256,7 +257,7 @@ def random_start(bodies: Bodies, gap: float, mode: str, base: tuple[float, float
     order = np.argsort(-radius, kind="stable")
     placed = np.empty((bodies.n, 3))
     reach = radius + 0.5 * gap
-    for attempt in range(200):
+    for _ in range(200):
         ok = True
         for count, b in enumerate(order):
             lo, hi = reach[b], edges - reach[b]

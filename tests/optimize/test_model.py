@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rvegen.optimize import kernel as K
+from rvegen.optimize import kernel as kn
 from rvegen.optimize.model import Bodies, Round
 from rvegen.optimize.starts import random_rotations
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
@@ -90,7 +90,7 @@ def test_ellipsoid_support_equals_the_maximum_over_its_surface():
     for _ in range(20):
         v = rng.normal(size=3)
         v /= np.linalg.norm(v)
-        phi = K.feature_support(K.ELLIPSOID_FEATURE, axes, v, 0.0, g, hess)
+        phi = kn.feature_support(kn.ELLIPSOID_FEATURE, axes, v, 0.0, g, hess)
         assert phi == pytest.approx(_surface_max(surface, v), rel=1e-4)
         assert phi >= _surface_max(surface, v) - 1e-12  # never below the true reach
         # the gradient is the touching point, on the surface
@@ -110,7 +110,7 @@ def test_disc_support_is_conservative_and_within_r_eps(eps):
     for v in directions:
         v = v / np.linalg.norm(v)
         true = _surface_max(rim, v)
-        phi = K.feature_support(K.DISC_FEATURE, np.array([p, r, 0.0]), v, eps, g, hess)
+        phi = kn.feature_support(kn.DISC_FEATURE, np.array([p, r, 0.0]), v, eps, g, hess)
         assert true - 1e-6 <= phi <= true + r * eps + 1e-6
         assert np.all(np.isfinite(g)) and np.all(np.isfinite(hess))
 
@@ -118,7 +118,7 @@ def test_disc_support_is_conservative_and_within_r_eps(eps):
 def test_euler_rotation_is_a_rotation():
     rng = np.random.default_rng(5)
     for _ in range(10):
-        e = K.euler(rng.uniform(-3, 3, 3))
+        e = kn.euler(rng.uniform(-3, 3, 3))
         assert np.allclose(e @ e.T, np.eye(3)) and np.linalg.det(e) == pytest.approx(1.0)
 
 
