@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import math
 import sys
 import time
 import tomllib
@@ -190,19 +189,9 @@ def write_doc(data: dict) -> None:
     rows = ["| instance | paper: box | paper: volume | paper: density | paper: time | rvegen: box | "
             "rvegen: volume | rvegen: density | rvegen: time to best | run |",
             "|---|---|---|---|---|---|---|---|---|---|"]
-    from rvegen.scene import parse_scene
-
-    for key, (name, volume, seconds, starts) in PAPER.items():
-        scene = parse_scene(scene_raw(name))
-        solid = 0.0
-        for p in scene.populations:
-            if p.shape == "ellipsoid":
-                a, b, c = p.dims
-                solid += p.count * 4 / 3 * math.pi * a * b * c
-            else:
-                r1, r2, h = p.dims
-                solid += p.count * math.pi * h * (r1 * r1 + r1 * r2 + r2 * r2) / 3
+    for key, (_name, volume, seconds, starts) in PAPER.items():
         run = data["paper"][key]
+        solid = run["density"] * run["volume"]  # the bodies' volume
         box = " x ".join(f"{v:.4g}" for v in run["box"])
         rows.append(f"| {key} | {PAPER_BOX[key]} | {volume:.6g} | {solid / volume:.4f} | {seconds:.0f} s "
                     f"({starts}) | {box} | {run['volume']:.6g} | {run['density']:.4f} | "

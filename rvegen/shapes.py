@@ -17,7 +17,8 @@ from numpy.typing import NDArray
 
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 
-__all__ = ["support", "volumes", "bounding_radius", "inradius"]
+__all__ = ["support", "volumes", "body_volumes", "bounding_radius", "body_bounding_radius",
+           "inradius"]
 
 FloatArray = NDArray[np.float64]
 
@@ -53,8 +54,12 @@ def support(packing: Packing, direction: FloatArray) -> FloatArray:
 
 def volumes(packing: Packing) -> FloatArray:
     """Exact volume of every body."""
-    dims, kind = packing.dims, packing.kind
-    out = np.empty(packing.n)
+    return body_volumes(packing.kind, packing.dims)
+
+
+def body_volumes(kind: NDArray[np.int64], dims: FloatArray) -> FloatArray:
+    """Exact volumes of bodies given by ``kind`` and ``dims`` (``packing.npz`` convention)."""
+    out = np.empty(kind.shape[0])
     out[kind == SPHERE] = 4.0 / 3.0 * np.pi * dims[kind == SPHERE, 0] ** 3
     e = kind == ELLIPSOID
     out[e] = 4.0 / 3.0 * np.pi * dims[e].prod(axis=1)
@@ -66,7 +71,11 @@ def volumes(packing: Packing) -> FloatArray:
 
 def bounding_radius(packing: Packing) -> FloatArray:
     """Radius of the smallest centred ball holding each body."""
-    dims, kind = packing.dims, packing.kind
+    return body_bounding_radius(packing.kind, packing.dims)
+
+
+def body_bounding_radius(kind: NDArray[np.int64], dims: FloatArray) -> FloatArray:
+    """Radius of the smallest ball about the centre holding each body (``kind``, ``dims``)."""
     out = dims[:, 0].copy()
     e = kind == ELLIPSOID
     out[e] = dims[e].max(axis=1)

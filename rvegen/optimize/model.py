@@ -11,7 +11,6 @@ volume: the same minimiser as ``l w h``, scaled to order one for IPOPT.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -19,6 +18,7 @@ from numpy.typing import NDArray
 
 from rvegen.optimize import kernel as kn
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
+from rvegen.shapes import body_bounding_radius, body_volumes
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -82,8 +82,8 @@ class Bodies:
         fbody: list[int] = []
         start = np.zeros(n, dtype=np.int64)
         count = np.zeros(n, dtype=np.int64)
-        radius = np.empty(n)
-        volume = np.empty(n)
+        radius = body_bounding_radius(kind, dims)
+        volume = body_volumes(kind, dims)
         for b in range(n):
             start[b] = len(ftype)
             d = dims[b]
@@ -94,8 +94,7 @@ class Bodies:
                 ftype += [kn.DISC_FEATURE, kn.DISC_FEATURE]
                 fparams += [[-0.5 * h, r1, 0.0], [0.5 * h, r2, 0.0]]
                 fbody += [b, b]
-                radius[b] = math.hypot(max(r1, r2), 0.5 * h) + max(r1, r2) * eps
-                volume[b] = math.pi * h * (r1 * r1 + r1 * r2 + r2 * r2) / 3.0
+                radius[b] += max(r1, r2) * eps  # the smoothed discs reach a little further
             elif kind[b] in (SPHERE, ELLIPSOID):
                 axes = np.full(3, d[0]) if kind[b] == SPHERE else d
                 unique = _unique_axis(axes)
@@ -107,8 +106,6 @@ class Bodies:
                 ftype.append(kn.ELLIPSOID_FEATURE)
                 fparams.append(list(axes @ to_internal[b]))
                 fbody.append(b)
-                radius[b] = float(axes.max())
-                volume[b] = 4.0 / 3.0 * math.pi * float(np.prod(axes))
             else:
                 raise ValueError(f"unknown body kind {kind[b]}")
             count[b] = len(ftype) - start[b]

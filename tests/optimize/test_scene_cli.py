@@ -116,3 +116,30 @@ def test_shipped_optimize_examples_load(examples):
     for name in ("cones_1a.toml", "cones_1b.toml", "spheroids.toml"):
         scene = load_scene(examples / name)
         assert scene.packing.method == "optimize"
+
+
+def test_ctrl_c_keeps_the_best_packing_so_far(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from tests.conftest import ROOT
+
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "rvegen", "run", str(ROOT / "examples" / "spheroids.toml"),
+                             "--out", str(out), "--quiet", "--set", "packing.time_limit=120"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 100
+    while not (out / "packing.npz").exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert (out / "packing.npz").exists()
+    time.sleep(2.0)  # inside an IPOPT round by now
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 0, stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["solver_status"] == "interrupted" and metrics["certificate"]["ok"]
+    packing = load_packing(out / "packing.npz")
+    assert packing.n == 100
+    assert float(packing.extras["box_volume"]) == pytest.approx(metrics["box_volume"])
