@@ -131,11 +131,13 @@ def plots(data: dict) -> None:
                            (axes[1, 1], "smoothing", "final smoothing eps of the disc support")):
         for label, run in data[key].items():
             t, v = best_so_far(run["trace"])
+            t.append(run["seconds"])
+            v.append(run["volume"])
             ax.step(t, v, where="post", label=label)
         ax.axhline(PAPER["1a"][1], color="black", ls="--", lw=0.8, label="paper (962 s)")
         ax.set_title(f"1a: {title}")
         ax.set_xlabel("time (s)")
-        ax.set_ylabel("best certified volume")
+        ax.set_ylabel("best volume so far")
         ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(FIGURES / "optimize_accuracy.png", dpi=110)
@@ -226,7 +228,15 @@ One ordered start, 60 s budget.
 
 {table(data, 'hessian', 'case')}
 
+The exact Hessian wins on both cases, in volume and in time, so it is the
+default. L-BFGS takes cheaper iterations, but it needs many more of them per
+round, and rounds that run out of time end infeasible and are rejected.
+
 ## Number of starts, IPOPT tolerance, neighbour radius, smoothing (instance 1a)
+
+The curves show the best volume reached by any accepted round. A round is
+accepted when it is feasible for the model. Every start's result is then
+certified independently, and the tables give the best certified volume.
 
 ![best certified volume against time](figures/optimize_accuracy.png)
 
@@ -238,11 +248,35 @@ One ordered start, 60 s budget.
 
 {table(data, 'smoothing', 'smoothing eps')}
 
+How to read these tables (all on instance 1a):
+
+- **Starts.** Within one budget, 2 to 4 starts did best. One start spends
+  all its time on one basin. Eight starts give each too little time.
+- **IPOPT tolerance** hardly matters down to 1e-7. At 1e-9 the rounds take
+  longer and fewer fit in the budget.
+- **Neighbour radius.** Below 1× the median bounding radius the move limits
+  are too tight: many small rounds end higher. At 1 to 4 the same volume is
+  reached. Radius 2 got there in 7 s instead of 36 s on 1a. On 50 spheroids
+  it was slower (31 s against 12 s) and slightly worse, so the default stays
+  at 1.
+- **Smoothing.** Larger ε converges fast but loses room at every flat
+  contact (`r ε` each). Below 0.01 the creases at parallel bases come back:
+  IPOPT needs many more iterations, rounds run out of time and are rejected,
+  and the result is worse within the budget. 0.01 is the default.
+
 ## Time against n (spheroids 5, 3, 3; one ordered start, up to 180 s)
 
 ![time and density against n](figures/optimize_scaling.png)
 
 {table(data, 'scaling', 'spheroids')}
+
+The ordered start already gives most of the density. Its lattice improves
+with n as the boundary layer thins: 0.52 for 25 spheroids, where the simple
+cubic start is itself a local optimum that IPOPT cannot leave, and 0.65 for
+400. The cost of a round grows faster than n. Up to 200 spheroids a round
+takes seconds; at 400, two rounds use the whole 180 s, because MUMPS's
+factorisation of the KKT system fills in as the contact graph densifies. A
+cheaper linear solve is on the roadmap.
 """
     (DOCS / "optimize_study.md").write_text(text)
 
