@@ -113,7 +113,7 @@ def test_run_and_check_an_optimised_packing(tmp_path, capsys):
 
 
 def test_shipped_optimize_examples_load(examples):
-    for name in ("cones_1a.toml", "cones_1b.toml", "spheroids.toml"):
+    for name in ("cones_1a.toml", "cones_1b.toml", "spheroids.toml", "inclusions_mesh.toml"):
         scene = load_scene(examples / name)
         assert scene.packing.method == "optimize"
 
@@ -143,3 +143,17 @@ def test_ctrl_c_keeps_the_best_packing_so_far(tmp_path):
     packing = load_packing(out / "packing.npz")
     assert packing.n == 100
     assert float(packing.extras["box_volume"]) == pytest.approx(metrics["box_volume"])
+
+
+def test_an_optimised_packing_with_a_gap_meshes_conforming(tmp_path, examples):
+    out = tmp_path / "rve"
+    scene = examples / "inclusions_mesh.toml"
+    assert main(["run", str(scene), "--out", str(out), "--quiet", "--set", "packing.time_limit=5"]) == 0
+    mesh = json.loads((out / "mesh.json").read_text())
+    assert mesh["certificate"]["ok"], mesh["certificate"]["failures"]
+    assert mesh["certificate"]["checks"]["conformity"]
+    assert (out / "mesh.inp").is_file() and (out / "surface.vtu").is_file()
+    assert (out / "report.html").is_file()
+    metrics = json.loads((out / "metrics.json").read_text())
+    # the packing's exact solid fraction and the meshed one agree to the order-1 error at h = r/2
+    assert mesh["volume_fraction"]["meshed"] == pytest.approx(metrics["packing_density"], rel=0.06)
