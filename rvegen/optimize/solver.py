@@ -30,12 +30,12 @@ from numpy.typing import NDArray
 
 from rvegen.optimize import kernel as kn
 from rvegen.optimize.model import Bodies, Round
-from rvegen.optimize.starts import Start, ordered_starts, random_start
+from rvegen.optimize.starts import Layout, Start, ordered_starts, random_start
 from rvegen.packing import Packing
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["Options", "OptimizeResult", "optimise", "to_packing"]
+__all__ = ["Layout", "Options", "OptimizeResult", "optimise", "to_packing"]
 
 PRINT_LEVEL = 0  # IPOPT output, for debugging
 
@@ -61,20 +61,6 @@ class Options:
     max_turn: float = 0.5                # rad per round
     ordered: bool = True                 # try the ordered starts first
     rotate: bool = True                  # rotations are variables (the scene's ``rotations``)
-
-
-@dataclass
-class Layout:
-    """A feasible state: centres, internal rotations, container edges."""
-
-    centers: FloatArray
-    rotations: FloatArray
-    box: FloatArray
-
-    @property
-    def volume(self) -> float:
-        """Container volume."""
-        return float(np.prod(self.box))
 
 
 @dataclass
@@ -276,7 +262,7 @@ def optimise(bodies: Bodies, opts: Options,
             else:
                 start = random_start(bodies, gap, opts.container, opts.base, rng, name=f"random {k + 1}",
                                      rotate=opts.rotate)
-            layout = Layout(start.centers, start.rotations, start.box)
+            layout: Layout = start
             if progress is not None:
                 progress(k, total, None if result.best is None else result.best.volume, start.name)
             info: dict[str, Any] = {"start": k, "name": start.name, "start_volume": layout.volume,

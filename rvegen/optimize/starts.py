@@ -28,14 +28,13 @@ from rvegen.packing import TRUNCATED_CONE
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["Start", "ordered_starts", "random_start"]
+__all__ = ["Layout", "Start", "ordered_starts", "random_start"]
 
 
 @dataclass
-class Start:
-    """Centres, internal rotations and container edges of a starting layout."""
+class Layout:
+    """A state of the bodies: centres, internal rotations, container edges."""
 
-    name: str
     centers: FloatArray
     rotations: FloatArray
     box: FloatArray
@@ -44,6 +43,13 @@ class Start:
     def volume(self) -> float:
         """Container volume."""
         return float(np.prod(self.box))
+
+
+@dataclass
+class Start(Layout):
+    """A starting layout, with the name progress and reports show."""
+
+    name: str = "start"
 
 
 @dataclass
@@ -220,7 +226,7 @@ def _place(bodies: Bodies, members: list[list[int]], plan: list, edges: FloatArr
             flip = lay.flip is not None and (i + j + k) % 2 == 1
             rotations[b] = lay.flip if flip else lay.rotation
         z0 += height
-    return Start(f"ordered {index + 1}", centers, rotations, np.asarray(edges, dtype=np.float64))
+    return Start(centers, rotations, np.asarray(edges, dtype=np.float64), name=f"ordered {index + 1}")
 
 
 def random_rotations(count: int, rng: np.random.Generator) -> FloatArray:
@@ -283,4 +289,4 @@ def random_start(bodies: Bodies, gap: float, mode: str, base: tuple[float, float
         rotations = random_rotations(bodies.n, rng)
     else:
         rotations = bodies.internal_rotation(np.broadcast_to(np.eye(3), (bodies.n, 3, 3)))
-    return Start(name, placed, rotations, edges)
+    return Start(placed, rotations, edges, name=name)

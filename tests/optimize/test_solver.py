@@ -93,7 +93,7 @@ def test_one_large_ellipsoid_among_spheres_twenty_times_smaller():
 def test_a_start_with_all_objects_coincident_is_refused_and_others_are_used():
     bodies = Bodies.build(np.array([ELLIPSOID] * 4), np.array([[2.0, 1.0, 1.0]] * 4), 0.1)
     rotations = bodies.internal_rotation(np.broadcast_to(np.eye(3), (4, 3, 3)))
-    piled = Start("piled up", np.full((4, 3), 5.0), rotations, np.full(3, 10.0))
+    piled = Start(np.full((4, 3), 5.0), rotations, np.full(3, 10.0), name="piled up")
     bodies, result, phase = run([ELLIPSOID] * 4, [[2.0, 1.0, 1.0]] * 4, starts=2, time_limit=8.0,
                                 extra=[piled])
     check(bodies, result, phase)
