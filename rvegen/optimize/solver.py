@@ -92,13 +92,12 @@ def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: 
 
 
 class _NLP:
-    """cyipopt's problem interface over a :class:`Round`, caching evaluations by ``x``."""
+    """cyipopt's problem interface over a :class:`Round`; stops IPOPT at the deadline."""
 
     def __init__(self, rnd: Round, deadline: float):
         self.rnd = rnd
         self.deadline = deadline
         self.iterations = 0
-        self.interrupted = False
 
     def objective(self, x):
         return self.rnd.objective(x)
@@ -123,7 +122,7 @@ class _NLP:
 
     def intermediate(self, *args):
         self.iterations = int(args[1])
-        return time.perf_counter() < self.deadline and not self.interrupted
+        return time.perf_counter() < self.deadline
 
 
 def _neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.int64]:
@@ -171,7 +170,7 @@ def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
 
 
 def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float,
-                 gap: float, safety: float, deadline: float, nlp_holder: list,
+                 gap: float, safety: float, deadline: float,
                  eps: float) -> tuple[Layout, dict, dict]:
     import cyipopt
 
@@ -184,7 +183,6 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
     lo, hi = rnd.bounds()
     cl, cu = rnd.constraint_bounds()
     nlp = _NLP(rnd, deadline)
-    nlp_holder[:] = [nlp]
     problem = cyipopt.Problem(n=rnd.nvar, m=rnd.m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
     for key, value in (("print_level", PRINT_LEVEL), ("sb", "yes"), ("tol", opts.tol),
                        ("constr_viol_tol", 0.1 * safety), ("acceptable_tol", 1e-5),
@@ -234,7 +232,6 @@ def optimise(bodies: Bodies, opts: Options,
     if opts.ordered:
         ordered += ordered_starts(bodies, gap, opts.container, opts.base)
     total = max(opts.starts, 1)
-    nlp_holder: list = []
 
     def consider(layout: Layout, k: int, what: str) -> bool:
         ok, message = certify(layout)
@@ -279,11 +276,9 @@ def optimise(bodies: Bodies, opts: Options,
                     break
                 before = layout.volume
                 new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta + gap, gap,
-                                                  safety, deadline, nlp_holder, eps)
+                                                  safety, deadline, eps)
                 info["rounds"] += 1
                 info["iterations"] += stats["iterations"]
-                if nlp_holder and nlp_holder[0].interrupted:
-                    raise KeyboardInterrupt
                 if not stats["feasible"] or new.volume > before * (1 + 1e-12):
                     info["rejected_rounds"] += 1
                     step_delta *= 0.5
