@@ -91,12 +91,45 @@ def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: 
     )
 
 
+class _Stop:
+    """Ctrl-C while optimising: the first one asks the run to stop after the current
+    IPOPT iteration and keep the best so far; a second one interrupts at once.
+
+    A flag rather than an exception, because an exception raised while numba
+    compiles or IPOPT factorises can be swallowed on the way out.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def __enter__(self) -> _Stop:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        import signal
+
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 class _NLP:
     """cyipopt's problem interface over a :class:`Round`; stops IPOPT at the deadline."""
 
-    def __init__(self, rnd: Round, deadline: float):
+    def __init__(self, rnd: Round, deadline: float, stop: _Stop):
         self.rnd = rnd
         self.deadline = deadline
+        self.stop = stop
         self.iterations = 0
 
     def objective(self, x):
@@ -122,7 +155,7 @@ class _NLP:
 
     def intermediate(self, *args):
         self.iterations = int(args[1])
-        return time.perf_counter() < self.deadline
+        return time.perf_counter() < self.deadline and not self.stop.requested
 
 
 def _neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.int64]:
@@ -171,7 +204,7 @@ def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
 
 def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float,
                  gap: float, safety: float, deadline: float,
-                 eps: float) -> tuple[Layout, dict, dict]:
+                 eps: float, stop: _Stop) -> tuple[Layout, dict, dict]:
     import cyipopt
 
     pairs = _neighbours(layout, bodies.radius, delta)
@@ -182,7 +215,7 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
                 pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0, eps)
     lo, hi = rnd.bounds()
     cl, cu = rnd.constraint_bounds()
-    nlp = _NLP(rnd, deadline)
+    nlp = _NLP(rnd, deadline, stop)
     problem = cyipopt.Problem(n=rnd.nvar, m=rnd.m, problem_obj=nlp, lb=lo, ub=hi, cl=cl, cu=cu)
     for key, value in (("print_level", PRINT_LEVEL), ("sb", "yes"), ("tol", opts.tol),
                        ("constr_viol_tol", 0.1 * safety), ("acceptable_tol", 1e-5),
@@ -246,59 +279,64 @@ def optimise(bodies: Bodies, opts: Options,
                 on_best(layout, entry)
         return ok
 
-    try:
-        for k in range(total):
-            now = time.perf_counter()
-            remaining = opts.time_limit - (now - started)
-            if remaining <= 0:
-                result.status = "time limit"
-                break
-            deadline = now + remaining / (total - k)
-            if k < len(ordered):
-                start: Start = ordered[k]
-            else:
-                start = random_start(bodies, gap, opts.container, opts.base, rng, name=f"random {k + 1}",
-                                     rotate=opts.rotate)
-            layout: Layout = start
-            if progress is not None:
-                progress(k, total, None if result.best is None else result.best.volume, start.name)
-            info: dict[str, Any] = {"start": k, "name": start.name, "start_volume": layout.volume,
-                                    "rounds": 0, "iterations": 0, "rejected_rounds": 0}
-            if not consider(layout, k, "start"):
-                info["status"] = "start not certified"
-                result.starts.append(info)
-                continue
-            known: dict = {}
-            step_delta = delta
-            eps = max(opts.smoothing_start, opts.smoothing)
-            for _ in range(opts.max_rounds):
-                if time.perf_counter() >= deadline or step_delta < 1e-6 * scale:
+    with _Stop() as stop:
+        try:
+            for k in range(total):
+                if stop.requested:
                     break
-                before = layout.volume
-                new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta + gap, gap,
-                                                  safety, deadline, eps)
-                info["rounds"] += 1
-                info["iterations"] += stats["iterations"]
-                if not stats["feasible"] or new.volume > before * (1 + 1e-12):
-                    info["rejected_rounds"] += 1
-                    step_delta *= 0.5
+                now = time.perf_counter()
+                remaining = opts.time_limit - (now - started)
+                if remaining <= 0:
+                    result.status = "time limit"
+                    break
+                deadline = now + remaining / (total - k)
+                if k < len(ordered):
+                    start: Start = ordered[k]
+                else:
+                    start = random_start(bodies, gap, opts.container, opts.base, rng, name=f"random {k + 1}",
+                                         rotate=opts.rotate)
+                layout: Layout = start
+                if progress is not None:
+                    progress(k, total, None if result.best is None else result.best.volume, start.name)
+                info: dict[str, Any] = {"start": k, "name": start.name, "start_volume": layout.volume,
+                                        "rounds": 0, "iterations": 0, "rejected_rounds": 0}
+                if not consider(layout, k, "start"):
+                    info["status"] = "start not certified"
+                    result.starts.append(info)
                     continue
-                layout, known = new, planes
-                result.history.append({"start": k, "phase": "round", "volume": layout.volume,
-                                       "time": time.perf_counter() - started, "smoothing": eps,
-                                       "iterations": stats["iterations"], "pairs": stats["pairs"]})
-                if eps > opts.smoothing:
-                    eps = max(0.3 * eps, opts.smoothing)  # smaller supports: still feasible
-                elif (before - layout.volume) < opts.round_tol * before:
-                    break
-            info["end_volume"] = layout.volume
-            info["certified"] = consider(layout, k, "result")
-            info["seconds"] = time.perf_counter() - now
-            result.starts.append(info)
-        else:
-            result.status = "done"
-    except KeyboardInterrupt:
-        result.status = "interrupted"
+                known: dict = {}
+                step_delta = delta
+                eps = max(opts.smoothing_start, opts.smoothing)
+                for _ in range(opts.max_rounds):
+                    if time.perf_counter() >= deadline or step_delta < 1e-6 * scale or stop.requested:
+                        break
+                    before = layout.volume
+                    new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta + gap, gap,
+                                                      safety, deadline, eps, stop)
+                    info["rounds"] += 1
+                    info["iterations"] += stats["iterations"]
+                    if not stats["feasible"] or new.volume > before * (1 + 1e-12):
+                        info["rejected_rounds"] += 1
+                        step_delta *= 0.5
+                        continue
+                    layout, known = new, planes
+                    result.history.append({"start": k, "phase": "round", "volume": layout.volume,
+                                           "time": time.perf_counter() - started, "smoothing": eps,
+                                           "iterations": stats["iterations"], "pairs": stats["pairs"]})
+                    if eps > opts.smoothing:
+                        eps = max(0.3 * eps, opts.smoothing)  # smaller supports: still feasible
+                    elif (before - layout.volume) < opts.round_tol * before:
+                        break
+                info["end_volume"] = layout.volume
+                info["certified"] = consider(layout, k, "result")
+                info["seconds"] = time.perf_counter() - now
+                result.starts.append(info)
+            else:
+                result.status = "done"
+        except KeyboardInterrupt:
+            result.status = "interrupted"
+        if stop.requested:
+            result.status = "interrupted"
     if result.best is None and result.status == "done":
         result.status = "no certified layout"
     result.seconds = time.perf_counter() - started
