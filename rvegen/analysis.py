@@ -351,3 +351,47 @@ def analyse(
         "box": packing.box.tolist(),
         "pair_distribution": _pair_distribution_json(packing, r_max, dr),
     }
+
+
+def body_coordination(packing: Packing, tolerance: float) -> IntArray:
+    """Contacts per body of a packing of convex bodies (ellipsoids, cones, spheres).
+
+    Two bodies touch when their distance, the largest separation over
+    directions of their support functions (:func:`rvegen.verify.separations`,
+    by projected ascent from the line of centres), is at most ``tolerance``
+    times the median bounding radius.
+    """
+    from rvegen.shapes import bounding_radius
+    from rvegen.verify import close_pairs, separations
+
+    radius = bounding_radius(packing)
+    reach = tolerance * float(np.median(radius)) if packing.n else 0.0
+    first, second = close_pairs(packing, radius, reach)
+    gap = separations(packing, first, second, good=reach, restarts=0, polish=False)
+    touching = gap <= reach
+    numbers = np.bincount(first[touching], minlength=packing.n) + np.bincount(second[touching],
+                                                                              minlength=packing.n)
+    return numbers.astype(np.int64)
+
+
+def analyse_bodies(packing: Packing, contact_tolerance: float) -> dict[str, object]:
+    """Metrics of an optimised packing: solid fraction, container, contacts per body.
+
+    Keys: ``n_particles``, ``packing_density``, ``box``, ``box_volume``,
+    ``solid_volume``, ``count_by_population``, ``mean_coordination``,
+    ``coordination_histogram``, ``coordination_by_population`` and
+    ``contact_tolerance`` (relative to the median bounding radius).
+    """
+    from rvegen.shapes import volumes
+
+    solid = volumes(packing)
+    box_volume = float(np.prod(packing.size))
+    numbers = body_coordination(packing, contact_tolerance)
+    names = [_population_name(packing, k) for k in range(int(packing.phase.max(initial=-1)) + 1)]
+    return {"n_particles": packing.n, "packing_density": float(solid.sum() / box_volume),
+            "box": packing.box.tolist(), "box_volume": box_volume, "solid_volume": float(solid.sum()),
+            "count_by_population": {name: int(np.sum(packing.phase == k)) for k, name in enumerate(names)},
+            "mean_coordination": float(numbers.mean()) if packing.n else 0.0,
+            "coordination_histogram": coordination_histogram(numbers),
+            "coordination_by_population": _by_population(packing, numbers),
+            "contact_tolerance": float(contact_tolerance)}

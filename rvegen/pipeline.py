@@ -76,15 +76,9 @@ def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
     from rvegen.analysis import analyse
 
     if not packing.is_spheres or "box_volume" in packing.extras:
-        from rvegen.shapes import volumes
+        from rvegen.analysis import analyse_bodies
 
-        solid = volumes(packing)
-        box_volume = float(np.prod(packing.size))
-        names = packing.population_names or [str(k) for k in range(int(packing.phase.max(initial=-1)) + 1)]
-        return {"n_particles": packing.n, "packing_density": float(solid.sum() / box_volume),
-                "box": packing.box.tolist(), "box_volume": box_volume,
-                "count_by_population": {name: int(np.sum(packing.phase == k)) for k, name in enumerate(names)},
-                "solid_volume": float(solid.sum())}
+        return analyse_bodies(packing, body_contact_tolerance(scene))
 
     spec = scene.analysis if scene is not None else None
     options: dict[str, Any] = {}
@@ -92,6 +86,22 @@ def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
         options = {"contact_tolerance": spec.contact_tolerance, "core_margin": spec.core_margin,
                    "pdf_r_max": spec.pdf_r_max, "pdf_dr": spec.pdf_dr}
     return analyse(packing, **options)
+
+
+def body_contact_tolerance(scene: Scene | None) -> float:
+    """Contact tolerance of an optimised packing, relative to the median bounding radius.
+
+    The scene's ``analysis.contact_tolerance`` when it gives one; otherwise
+    twice the smoothing, because smoothing can hold two flat bases up to
+    ``(r_i + r_j) * smoothing`` apart (``docs/optimize.md``).
+    """
+    if scene is None:
+        return 1e-6
+    if "contact_tolerance" in scene.raw.get("analysis", {}):
+        return scene.analysis.contact_tolerance
+    if scene.packing.method == "optimize":
+        return 2.0 * scene.packing.smoothing
+    return scene.analysis.contact_tolerance
 
 
 def overlap_tolerance(scene: Scene | None) -> float:

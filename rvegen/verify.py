@@ -19,7 +19,7 @@ from rvegen.errors import InputError
 from rvegen.neighbours import neighbour_pairs
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 
-__all__ = ["Certificate", "certify", "certify_spheres", "certify_bodies"]
+__all__ = ["Certificate", "certify", "certify_spheres", "certify_bodies", "close_pairs", "separations"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -428,8 +428,6 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
     reject a packing it cannot prove, never pass one that overlaps by more
     than the tolerance. Containment compares ``h(+-e_k)`` with the faces.
     """
-    from scipy.spatial import cKDTree
-
     from rvegen.shapes import bounding_radius
 
     radius = bounding_radius(packing)
@@ -445,30 +443,8 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
                                     "outside_indices": list(range(min(packing.n, _SHOWN)))})
         certificate.failures.append("no_overlap: the packing holds non-finite centres or rotations")
         return certificate
-    pairs = np.zeros((0, 2), dtype=np.int64)
-    if packing.n > 1:
-        tree = cKDTree(packing.center)
-        pairs = tree.query_pairs(2.0 * float(radius.max()) + tol, output_type="ndarray").astype(np.int64)
-    if pairs.size:
-        d = np.linalg.norm(packing.center[pairs[:, 1]] - packing.center[pairs[:, 0]], axis=1)
-        pairs = pairs[d < radius[pairs[:, 0]] + radius[pairs[:, 1]] + tol]
-    first, second = pairs[:, 0], pairs[:, 1]
-    sep = packing.center[second] - packing.center[first]
-    norm = np.linalg.norm(sep, axis=1)
-    n = np.where(norm[:, None] > 1e-300, sep / np.maximum(norm, 1e-300)[:, None], [0.0, 0.0, 1.0])
-    value, n = _best_separation(packing, first, second, n, -tol)
-    rng = np.random.default_rng(0)
-    for _ in range(restarts):
-        bad = np.flatnonzero(value < -tol)
-        if bad.size == 0:
-            break
-        trial = rng.normal(size=(bad.size, 3))
-        trial /= np.linalg.norm(trial, axis=1)[:, None]
-        tv, trial = _best_separation(packing, first[bad], second[bad], trial, -tol)
-        better = tv > value[bad]
-        value[bad[better]], n[bad[better]] = tv[better], trial[better]
-    for k in np.flatnonzero(value < -tol):
-        value[k], n[k] = _polish(packing, int(first[k]), int(second[k]), n[k])
+    first, second = close_pairs(packing, radius, tol)
+    value = separations(packing, first, second, -tol, restarts)
     overlap = np.maximum(-value, 0.0) / scale if value.size else np.zeros(0)
     worst = int(np.argmax(overlap)) if overlap.size else -1
     n_bad = int(np.sum(overlap > overlap_tolerance))
@@ -505,3 +481,48 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
                                     f"{overlap_tolerance:g} of the typical size; first: {where}")
     certificate.ok = all(certificate.checks.values())
     return certificate
+
+
+def close_pairs(packing: Packing, radius: FloatArray, reach: float) -> tuple[IntArray, IntArray]:
+    """Pairs ``(i < j)`` whose bounding spheres (``radius``) are less than ``reach`` apart."""
+    from scipy.spatial import cKDTree
+
+    if packing.n < 2:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    tree = cKDTree(packing.center)
+    pairs = tree.query_pairs(2.0 * float(radius.max()) + reach, output_type="ndarray").astype(np.int64)
+    if pairs.size:
+        d = np.linalg.norm(packing.center[pairs[:, 1]] - packing.center[pairs[:, 0]], axis=1)
+        pairs = pairs[d < radius[pairs[:, 0]] + radius[pairs[:, 1]] + reach]
+    pairs = pairs.reshape(-1, 2)
+    return pairs[:, 0], pairs[:, 1]
+
+
+def separations(packing: Packing, first: IntArray, second: IntArray, good: float = np.inf,
+                restarts: int = 12, polish: bool = True) -> FloatArray:
+    """Largest separation ``max_n (-h_B(-n) - h_A(n))`` over unit ``n`` found for each pair.
+
+    For disjoint convex bodies this is their distance; for overlapping ones,
+    minus their penetration depth. The search (see :func:`certify_bodies`)
+    stops early for a pair once it reaches ``good``; every value returned is
+    attained by some direction, so it never overstates the separation.
+    ``restarts`` random restarts and (``polish``) a Nelder-Mead search follow
+    for pairs still below ``good``.
+    """
+    sep = packing.center[second] - packing.center[first]
+    norm = np.linalg.norm(sep, axis=1)
+    n = np.where(norm[:, None] > 1e-300, sep / np.maximum(norm, 1e-300)[:, None], [0.0, 0.0, 1.0])
+    value, n = _best_separation(packing, first, second, n, good)
+    rng = np.random.default_rng(0)
+    for _ in range(restarts):
+        bad = np.flatnonzero(value < good)
+        if bad.size == 0:
+            break
+        trial = rng.normal(size=(bad.size, 3))
+        trial /= np.linalg.norm(trial, axis=1)[:, None]
+        tv, trial = _best_separation(packing, first[bad], second[bad], trial, good)
+        better = tv > value[bad]
+        value[bad[better]], n[bad[better]] = tv[better], trial[better]
+    for k in np.flatnonzero(value < good) if polish else ():
+        value[k], n[k] = _polish(packing, int(first[k]), int(second[k]), n[k])
+    return value

@@ -53,6 +53,8 @@ def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: lis
             ("packing density", _num("packing_density", metrics["packing_density"])),
             ("container volume", _num("box_volume", metrics["box_volume"])),
             ("container", " x ".join(_num(f"box.1.{k}", float(v)) for k, v in enumerate(edges))),
+            ("mean coordination", _num("mean_coordination", metrics["mean_coordination"])),
+            ("contact tolerance", _num("contact_tolerance", metrics["contact_tolerance"])),
             ("solver status", html.escape(str(metrics.get("solver_status")))),
             ("best start", _num("generator.best_start", generator.get("best_start"))),
             ("optimiser time", _num("generator.seconds", generator.get("seconds")) + " s")]

@@ -69,6 +69,15 @@ def test_alternating_cones_touch_along_their_slanted_sides():
     assert not certify_bodies(closer).ok
 
 
+@pytest.mark.parametrize("shift, contacts", [(0.0, [1, 1, 0]), (0.1, [0, 0, 0])])
+def test_coordination_counts_touching_bodies(shift, contacts):
+    from rvegen.analysis import body_coordination
+
+    p = bodies([ELLIPSOID, ELLIPSOID, SPHERE], [[10, 7, 10], [10, 13 + shift, 10], [2, 2, 2]],
+               [[5, 3, 3], [5, 3, 3], [1, 1, 1]])
+    assert body_coordination(p, 1e-6).tolist() == contacts
+
+
 def test_containment_uses_the_exact_reach():
     # a spheroid turned by 45 degrees reaches sqrt((25 + 9) / 2) along x and z
     reach = math.sqrt((25 + 9) / 2)

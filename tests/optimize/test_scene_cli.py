@@ -108,6 +108,11 @@ def test_run_and_check_an_optimised_packing(tmp_path, capsys):
     assert metrics["box_volume"] == pytest.approx(float(np.prod(packing.box[1])))
     assert metrics["solver_status"] in ("done", "time limit")
     assert metrics["packing_density"] == pytest.approx(metrics["generator"]["density"])
+    # DESIGN's metrics.json keys hold for optimised packings too
+    for key in ("n_particles", "packing_density", "mean_coordination", "coordination_histogram", "box",
+                "timings", "seed"):
+        assert key in metrics, key
+    assert sum(metrics["coordination_histogram"]) == 7 and metrics["contact_tolerance"] == 0.02
     assert main(["check", str(out / "packing.npz")]) == 0
     assert "PASS" in capsys.readouterr().out
 
