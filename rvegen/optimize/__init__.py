@@ -85,8 +85,8 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
     history: list[dict[str, Any]] = []
 
     def best(layout: Layout, entry: dict[str, Any]) -> None:
-        if on_best is not None:
-            on_best(packing_of(layout, history + [entry]))
+        if on_best is not None:  # ``history`` is the optimiser's, and holds ``entry`` already
+            on_best(packing_of(layout, history))
 
     result = optimise(bodies, opts, certify, best, progress, history)
     if result.best is None:

@@ -148,6 +148,8 @@ def test_ctrl_c_keeps_the_best_packing_so_far(tmp_path):
     packing = load_packing(out / "packing.npz")
     assert packing.n == 100
     assert float(packing.extras["box_volume"]) == pytest.approx(metrics["box_volume"])
+    times = packing.extras["history_time"]  # the best so far, written during the run
+    assert times.size >= 1 and np.unique(times).size == times.size
 
 
 def test_an_optimised_packing_with_a_gap_meshes_conforming(tmp_path, examples):
