@@ -397,7 +397,7 @@ def _polish(packing: Packing, i: int, j: int, n0: FloatArray) -> tuple[float, Fl
 
 
 def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
-                   restarts: int = 12, **ignored: object) -> Certificate:
+                   restarts: int = 12) -> Certificate:
     """Check that convex bodies do not overlap and lie inside a closed box.
 
     Parameters

@@ -13,9 +13,10 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("check", help="certify a packing.npz or a mesh (exit 1 if it fails)",
                                  description=__doc__)
     parser.add_argument("file", metavar="FILE", help="packing.npz, or a mesh file written by rvegen mesh")
-    parser.add_argument("--overlap-tolerance", type=float, default=1e-9, metavar="TOL",
-                        help="largest overlap allowed, relative to the smaller radius "
-                             "(default 1e-9; a stepped-rolling bed needs 2 x (r_max/r_min) x step_angle)")
+    parser.add_argument("--overlap-tolerance", type=float, default=None, metavar="TOL",
+                        help="largest overlap allowed: for a bed relative to the smaller radius "
+                             "(default 1e-9; a stepped-rolling bed needs 2 x (r_max/r_min) x step_angle), "
+                             "for an optimised packing relative to the median bounding radius (default 1e-6)")
 
 
 def execute(args: argparse.Namespace) -> int:
@@ -30,8 +31,11 @@ def execute(args: argparse.Namespace) -> int:
         certificate = certify_mesh_file(args.file)
         print(certificate.summary())
         return 0 if certificate.ok else 1
-    if not args.overlap_tolerance >= 0:
-        raise InputError(f"--overlap-tolerance: expected a number >= 0, got {args.overlap_tolerance}")
-    certificate = certify(load_packing(args.file), overlap_tolerance=args.overlap_tolerance)
+    options = {}
+    if args.overlap_tolerance is not None:
+        if not args.overlap_tolerance >= 0:
+            raise InputError(f"--overlap-tolerance: expected a number >= 0, got {args.overlap_tolerance}")
+        options["overlap_tolerance"] = args.overlap_tolerance
+    certificate = certify(load_packing(args.file), **options)
     print(certificate.summary())
     return 0 if certificate.ok else 1
