@@ -71,7 +71,8 @@ def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
     """Structure metrics of a packing (the body of ``metrics.json``).
 
     A deposited bed gets the full sphere analysis; an optimised packing its
-    solid fraction, container and count per population.
+    solid fraction, container, count per population and contacts
+    (:func:`rvegen.analysis.analyse_bodies`).
     """
     from rvegen.analysis import analyse
 
@@ -125,7 +126,7 @@ def certify(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
 
     bodies = scene is not None and scene.packing.method == "optimize"
     tolerance = 1e-6 if bodies else overlap_tolerance(scene)
-    certificate = _certify(packing, overlap_tolerance=tolerance, **({"bodies": True} if bodies else {}))
+    certificate = _certify(packing, overlap_tolerance=tolerance, bodies=True if bodies else None)
     return {"ok": certificate.ok, "checks": certificate.checks,
             "failures": certificate.failures, "overlap_tolerance": tolerance,
             "max_overlap": certificate.details.get("max_overlap")}

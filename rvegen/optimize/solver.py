@@ -205,11 +205,13 @@ def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
 def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float,
                  gap: float, safety: float, deadline: float,
                  eps: float, stop: _Stop) -> tuple[Layout, dict, dict]:
+    """One IPOPT round: pairs closer than ``delta + gap`` get planes, and centres move
+    at most ``delta / (2 sqrt 3)`` per coordinate, so no other pair comes within the gap."""
     import cyipopt
 
-    pairs = _neighbours(layout, bodies.radius, delta)
+    pairs = _neighbours(layout, bodies.radius, delta + gap)
     normals, offsets = _planes(bodies, layout, pairs, known, eps)
-    move = max(delta - gap, 0.0) / (2.0 * math.sqrt(3.0))
+    move = delta / (2.0 * math.sqrt(3.0))
     base = opts.base if opts.base is not None else (0.0, 0.0)
     rnd = Round(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,
                 pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0, eps)
@@ -311,7 +313,7 @@ def optimise(bodies: Bodies, opts: Options,
                     if time.perf_counter() >= deadline or step_delta < 1e-6 * scale or stop.requested:
                         break
                     before = layout.volume
-                    new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta + gap, gap,
+                    new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta, gap,
                                                       safety, deadline, eps, stop)
                     info["rounds"] += 1
                     info["iterations"] += stats["iterations"]
