@@ -136,6 +136,12 @@ class Packing:
         return bool(np.all(self.kind == SPHERE))
 
     @property
+    def is_bodies(self) -> bool:
+        """True for a packing of convex bodies in a closed box rather than a bed of spheres:
+        it holds a non-sphere, or it is optimised (extra ``box_volume``)."""
+        return not self.is_spheres or "box_volume" in self.extras
+
+    @property
     def radius(self) -> NDArray[np.float64]:
         """Sphere radii (``dims[:, 0]``); only meaningful for spheres."""
         return self.dims[:, 0]

@@ -76,7 +76,7 @@ def measure(packing: Packing, scene: Scene | None = None) -> dict[str, Any]:
     """
     from rvegen.analysis import analyse
 
-    if not packing.is_spheres or "box_volume" in packing.extras:
+    if packing.is_bodies:
         from rvegen.analysis import analyse_bodies
 
         return analyse_bodies(packing, body_contact_tolerance(scene))

@@ -116,7 +116,7 @@ def certify(packing: Packing, *, bodies: bool | None = None, **kw: object) -> Ce
         For a bed check of anything but spheres, or a body check of a periodic packing.
     """
     if bodies is None:
-        bodies = not packing.is_spheres or "box_volume" in packing.extras
+        bodies = packing.is_bodies
     if bodies:
         if packing.periodic.any():
             raise InputError("bodies can be certified only in a closed box; packing key 'periodic' is "
