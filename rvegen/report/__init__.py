@@ -39,13 +39,19 @@ def _figure(name: str, caption: str) -> str:
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
 
 
-def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: list[str]) -> str:
-    from rvegen.report import figures as fig
+def _layout_views(packing: Any, figures: Path) -> None:
+    """The 3-D view and the three orthographic views of any packing."""
     from rvegen.report import views
 
     views.packing_view(packing, figures / "packing_3d.png")
     for plane in ("xz", "yz", "xy"):
         views.packing_view(packing, figures / f"packing_{plane}.png", size=(450, 450), camera=plane)
+
+
+def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: list[str]) -> str:
+    from rvegen.report import figures as fig
+
+    _layout_views(packing, figures)
     generator = metrics.get("generator", {})
     fig.solver_history(generator, figures / "solver_history.png")
     edges = metrics["box"][1]
@@ -77,12 +83,8 @@ def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: lis
 
 def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> str:
     from rvegen.report import figures as fig
-    from rvegen.report import views
 
-    views.packing_view(packing, figures / "packing_3d.png")
-    for plane in ("xz", "yz", "xy"):
-        views.packing_view(packing, figures / f"packing_{plane}.png", size=(450, 450),
-                           camera=plane)
+    _layout_views(packing, figures)
     fig.cross_section(packing, figures / "cross_section.png")
     fig.coordination(metrics, figures / "coordination.png")
     fig.pair_distribution(metrics, figures / "pair_distribution.png")
