@@ -19,6 +19,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
+from rvegen.mesh.poles import pole_frames
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
 from rvegen.shapes import bounding_radius
 
@@ -51,23 +52,34 @@ def _rotation_axis_angle(matrix: NDArray[np.float64]) -> tuple[NDArray[np.float6
     return axis / norm, angle
 
 
-def _solid(occ: Any, kind: int, center, rotation, dims) -> int:
-    """One body as an OCC volume tag."""
-    x, y, z = (float(v) for v in center)
-    if kind == SPHERE:
-        return occ.addSphere(x, y, z, float(dims[0]))
-    if kind == ELLIPSOID:
-        tag = occ.addSphere(0.0, 0.0, 0.0, 1.0)
-        occ.dilate([(3, tag)], 0.0, 0.0, 0.0, *(float(d) for d in dims))
-    elif kind == TRUNCATED_CONE:
-        r_bottom, r_top, height = (float(d) for d in dims)
-        tag = occ.addCone(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom, r_top)
-    else:
-        raise ValueError(f"unknown particle kind {kind}")
-    axis, angle = _rotation_axis_angle(np.asarray(rotation))
+def _rotate(occ: Any, tag: int, matrix: NDArray[np.float64]) -> None:
+    axis, angle = _rotation_axis_angle(np.asarray(matrix))
     if angle:
         occ.rotate([(3, tag)], 0.0, 0.0, 0.0, *(float(a) for a in axis), angle)
-    occ.translate([(3, tag)], x, y, z)
+
+
+def _solid(occ: Any, kind: int, center, rotation, dims, frame=None) -> int:
+    """One body as an OCC volume tag; ``frame`` turns a round body's parametrisation
+    (its poles and seam, :mod:`rvegen.mesh.poles`) before the body is placed."""
+    frame = np.eye(3) if frame is None else np.asarray(frame)
+    if kind == SPHERE:
+        tag = occ.addSphere(0.0, 0.0, 0.0, float(dims[0]))
+        _rotate(occ, tag, np.asarray(rotation) @ frame)
+    elif kind == ELLIPSOID:
+        tag = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+        _rotate(occ, tag, frame)
+        occ.dilate([(3, tag)], 0.0, 0.0, 0.0, *(float(d) for d in dims))
+        _rotate(occ, tag, rotation)
+    elif kind == TRUNCATED_CONE:
+        r_bottom, r_top, height = (float(d) for d in dims)
+        if r_top == r_bottom:  # OpenCASCADE's cone refuses equal radii: a cylinder
+            tag = occ.addCylinder(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom)
+        else:
+            tag = occ.addCone(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom, r_top)
+        _rotate(occ, tag, rotation)
+    else:
+        raise ValueError(f"unknown particle kind {kind}")
+    occ.translate([(3, tag)], *(float(v) for v in center))
     return tag
 
 
@@ -108,6 +120,7 @@ def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]
         cuts.setdefault(neck.first, []).append((neck.plane, neck.axis))
         cuts.setdefault(neck.second, []).append((neck.plane + neck.shift, -neck.axis))
     reach = bounding_radius(bodies)
+    frames = pole_frames(prepared)
     tools, owner = [], {}
     for k in range(bodies.n):
         lo = bodies.center[k] - reach[k] * (1 + 1e-9)
@@ -116,54 +129,123 @@ def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]
         if not shifts:
             continue
         base = _solid(occ, int(bodies.kind[k]), bodies.center[k], bodies.rotation[k],
-                      bodies.dims[k])
+                      bodies.dims[k], frames[k])
         base = _with_necks(occ, base, bodies.center[k], float(bodies.dims[k, 0]),
                            cuts.get(k, []))
-        copies = [base] + [occ.copy([(3, base)])[0][1] for _ in shifts[1:]]
-        for tag, shift in zip(copies, shifts):
-            if np.any(shift):
-                occ.translate([(3, tag)], *(float(v) for v in shift))
+        if len(shifts) == 1 and not np.any(shifts[0]) and _inside(lo, hi, prepared.box):
+            pieces = [base]
+        else:
+            pieces = _periodic_pieces(occ, base, shifts, prepared.box, bodies.periodic)
+        for tag in pieces:
             tools.append((3, tag))
             owner[tag] = k
     return tools, owner
 
 
+def _inside(lo: NDArray, hi: NDArray, box: NDArray) -> bool:
+    return bool(np.all(lo > box[0]) and np.all(hi < box[1]))
+
+
+def _periodic_pieces(occ: Any, base: int, shifts: list[NDArray], box: NDArray,
+                     periodic: NDArray) -> list[int]:
+    """Split a body on the periodic planes once, and move each piece into the box.
+
+    The body is fragmented with the periodic cells it reaches (the box moved by
+    whole periods; unbounded along closed axes), so the two pieces on either
+    side of a plane share one cut face, computed once. Each piece then moves by
+    the period that brings it into the box. The face where a body leaves the box
+    and the face where its image enters are thus the same face moved by one
+    period. (Cutting a body and, separately, its translated copy computes the
+    cut curve twice: for an ellipsoid, a B-spline, OpenCASCADE gave faces up to
+    10 % apart in area, which no periodic matching can pair.)
+    """
+    size = box[1] - box[0]
+    far = 10.0 * float(np.max(size))
+    cells = []
+    for shift in shifts:
+        lo = np.where(periodic, box[0] - shift, box[0] - far)
+        hi = np.where(periodic, box[1] - shift, box[1] + far)
+        cells.append((3, occ.addBox(*(float(v) for v in lo), *(float(v) for v in hi - lo))))
+    _, children = occ.fragment([(3, base)], cells)
+    pieces = [tag for _, tag in children[0]]
+    in_cells = [{tag for _, tag in child} for child in children[1:]]
+    leftovers = {tag for child in in_cells for tag in child} - set(pieces)
+    if leftovers:
+        occ.remove([(3, t) for t in sorted(leftovers)], recursive=True)
+    out = []
+    for tag in pieces:
+        shift = next((s for s, members in zip(shifts, in_cells) if tag in members), None)
+        if shift is None:  # a sliver outside every cell the body reaches: nothing of it is in the box
+            occ.remove([(3, tag)], recursive=True)
+            continue
+        if np.any(shift):
+            occ.translate([(3, tag)], *(float(v) for v in shift))
+        out.append(tag)
+    return out
+
+
 def _faces(gmsh: Any, box: NDArray) -> dict[str, list[int]]:
-    eps = 1e-7 * float(np.max(box[1] - box[0])) + 1e-6  # OCC boxes are padded by ~1e-7
-    faces = {}
-    for axis in range(3):
-        for side, name in ((0, FACE_NAMES[2 * axis]), (1, FACE_NAMES[2 * axis + 1])):
-            lo, hi = box[0] - eps, box[1] + eps
-            lo = lo.copy()
-            hi = hi.copy()
-            lo[axis] = hi[axis] = box[side, axis]
-            lo[axis] -= eps
-            hi[axis] += eps
-            faces[name] = [t for _, t in gmsh.model.getEntitiesInBoundingBox(*lo, *hi, 2)]
+    """The surfaces that lie on each box face.
+
+    A surface is on a face when it is planar, its normal is the face's axis and
+    its centre of mass lies in the face's plane. (Bounding boxes do not decide
+    this: OpenCASCADE pads them by the tolerance of their edges, which for the
+    approximated curves where an ellipsoid or a cone crosses a face is 1e-5 and
+    more, so such faces went unpaired and were meshed without periodicity.)
+    """
+    tol = 1e-7 * float(np.max(box[1] - box[0]))
+    faces: dict[str, list[int]] = {name: [] for name in FACE_NAMES}
+    for _, tag in gmsh.model.getEntities(2):
+        if gmsh.model.getType(2, tag) != "Plane":
+            continue
+        centre = np.array(gmsh.model.occ.getCenterOfMass(2, tag))
+        lo, hi = gmsh.model.getParametrizationBounds(2, tag)
+        normal = np.abs(np.array(gmsh.model.getNormal(tag, [0.5 * (lo[0] + hi[0]),
+                                                            0.5 * (lo[1] + hi[1])])))
+        axis = int(np.argmax(normal))
+        if normal[axis] < 1.0 - 1e-9:
+            continue
+        for side in (0, 1):
+            if abs(centre[axis] - box[side, axis]) <= tol:
+                faces[FACE_NAMES[2 * axis + side]].append(int(tag))
     return faces
 
 
 def _periodic_pairs(gmsh: Any, faces: dict[str, list[int]], box: NDArray,
                     periodic: NDArray) -> dict[int, list[tuple[int, int]]]:
-    """Match every surface on a max face with its source on the min face."""
+    """Match every surface on a max face with its source on the min face.
+
+    Partners are the surfaces whose centres of mass differ by the period and
+    whose areas agree; the closest such source is taken, and must be the only
+    one within the tolerance.
+    """
     size = box[1] - box[0]
-    tol = 1e-6 * float(np.max(size)) + 1e-6
+    tol = 1e-4 * float(np.max(size))  # OCC approximates the curves where a body meets a face
     pairs: dict[int, list[tuple[int, int]]] = {}
     for axis in np.flatnonzero(periodic):
-        sources = {t: np.array(gmsh.model.getBoundingBox(2, t))
-                   for t in faces[FACE_NAMES[2 * axis]]}
-        found = []
-        for target in faces[FACE_NAMES[2 * axis + 1]]:
-            bbox = np.array(gmsh.model.getBoundingBox(2, target))
-            bbox[[axis, axis + 3]] -= size[axis]
-            match = [s for s, b in sources.items() if np.allclose(b, bbox, atol=tol)]
-            if len(match) != 1:
-                raise RuntimeError(f"surface {target} on face {FACE_NAMES[2 * axis + 1]} has "
-                                   f"{len(match)} periodic partners")
-            found.append((target, match[0]))
-        if len(found) != len(sources):
-            raise RuntimeError(f"faces {FACE_NAMES[2 * axis]}/{FACE_NAMES[2 * axis + 1]} hold "
-                               f"{len(sources)} and {len(found)} surfaces")
+        low, high = FACE_NAMES[2 * axis], FACE_NAMES[2 * axis + 1]
+        sources = faces[low]
+        if len(sources) != len(faces[high]):
+            raise RuntimeError(f"faces {low}/{high} hold {len(sources)} and "
+                               f"{len(faces[high])} surfaces: the cut bodies differ on the two sides")
+        centres = np.array([gmsh.model.occ.getCenterOfMass(2, t) for t in sources]).reshape(-1, 3)
+        areas = np.array([gmsh.model.occ.getMass(2, t) for t in sources])
+        found, used = [], set()
+        for target in faces[high]:
+            centre = np.array(gmsh.model.occ.getCenterOfMass(2, target))
+            centre[axis] -= size[axis]
+            area = gmsh.model.occ.getMass(2, target)
+            distance = np.linalg.norm(centres - centre, axis=1)
+            close = np.flatnonzero((distance <= tol)
+                                   & (np.abs(areas - area) <= 1e-3 * max(area, 1e-30) + tol**2))
+            if len(close) > 1:  # the nearest, if clearly so
+                order = close[np.argsort(distance[close])]
+                close = order[:1] if distance[order[1]] > 100.0 * distance[order[0]] else order
+            if len(close) != 1 or int(close[0]) in used:
+                raise RuntimeError(f"surface {target} on face {high} at "
+                                   f"{np.round(centre, 6).tolist()} has {len(close)} periodic partners")
+            used.add(int(close[0]))
+            found.append((target, sources[int(close[0])]))
         pairs[int(axis)] = found
     return pairs
 

@@ -7,6 +7,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -219,7 +220,7 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
     elif not prepared.necks:
         _size_fields(gmsh, prepared, spec, size)
-    for stage, call in (("mesh_2d", lambda: gmsh.model.mesh.generate(2)),
+    for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
                         ("order", lambda: _order(gmsh, spec))):
@@ -277,6 +278,39 @@ def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, 
             "expected_phase_volumes": cad, "analytic_phase_volumes": analytic,
             "volume_fraction": fractions,
             "volume_tolerance": volume_tolerance(spec.order, size, r_min)}
+
+
+_SPLIT = re.compile(r"curve (\d+) has (\d+) vertices, whereas correspondant (\d+) has (\d+)")
+
+
+def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12) -> None:
+    """Mesh curves and surfaces; keep periodic curve pairs equal when gmsh refines one.
+
+    When two curves on one surface lie closer than the element size, their
+    straight-line meshes cross in its parameter plane, and gmsh's surface
+    mesher splits those edges and tries again. On a periodic face this splits
+    the copy of a curve but not its master ("curve N has 8 vertices, whereas
+    correspondant M has 6"). Each such curve pair is then given the larger
+    node count on both sides (a transfinite constraint on the master, which
+    the copy follows) and the surfaces are meshed again.
+    """
+    fixed: dict[int, int] = {}
+    for attempt in range(attempts):
+        try:
+            gmsh.model.mesh.generate(2)
+            break
+        except Exception as exc:
+            found = _SPLIT.findall(str(exc))
+            if not found or attempt == attempts - 1:
+                raise
+            for slave, n_slave, master, n_master in found:
+                count = max(int(n_slave), int(n_master), fixed.get(int(master), 0))
+                fixed[int(master)] = count
+                _, points = gmsh.model.getAdjacencies(1, int(master))
+                # mesh vertices exclude the curve's end points: add them back
+                gmsh.model.mesh.setTransfiniteCurve(int(master), count + max(1, len(points)))
+            gmsh.model.mesh.clear()
+    timings["curves_equalised"] = float(len(fixed))
 
 
 def _optimize(gmsh: Any, spec: MeshSpec) -> None:

@@ -1,0 +1,465 @@
+"""Robustness study: seeded scenes nobody tuned for, each packed, meshed and certified.
+
+Every scene is drawn from one integer seed (``scene(seed)``), so any row of the
+table can be rebuilt and rerun on its own:
+
+- **beds**: drop-and-roll beds, periodic in x and y: monosize; bimodal 2:1, 3:1,
+  5:1; lognormal (sigma 0.1-0.4 of the mean, truncated); lateral edges of 4 to
+  12 largest diameters; contacts none, gap (0.02-0.05) or neck (0.1-0.3); mesh
+  sizes from r to r/4 of the smallest radius; order 1 or 2;
+- **bodies**: random packings of spheres, spheroids (aspect up to 10), general
+  ellipsoids, truncated cones (near-full cones included) and mixtures, periodic on
+  all three axes or on x and y, with random rotations; the first bodies are put
+  across a corner, an edge and a face, and in some scenes a body is tangent to a
+  face to within 1e-6 of its size;
+- **optimised**: the optimiser's own packings of cones and ellipsoids, with and
+  without a gap.
+
+Each scene runs in a worker process with a time limit; the packing is certified
+first (a scene the study drew wrongly is not the mesher's fault), then meshed,
+then the mesh is certified independently (``rvegen.verify_mesh``). The table
+(success per category, causes of failure, time, elements, quality) goes to
+docs/robustness.md and docs/data/robustness.json.
+
+    python pipelines/robustness.py [--scenes 300] [--first 0] [--timeout 300]
+    python pipelines/robustness.py --only 17 41      # rerun chosen scenes, print rows
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from common import DATA, DOCS, machine  # noqa: E402
+
+#: share of the scenes per category (of every 20 seeds)
+_PLAN = (["bed"] * 10) + (["bodies"] * 8) + (["optimised"] * 2)
+#: estimated tetrahedra a scene may have (keeps the whole study to about an hour)
+_BUDGET = 250_000
+_TETS_PER_H3 = 7.0  # gmsh makes about 7 tetrahedra per h^3 of volume
+
+
+# ----------------------------------------------------------------------------- scenes
+
+
+def _bed(rng: np.random.Generator) -> dict[str, Any]:
+    law = rng.choice(["mono", "bi2", "bi3", "bi5", "lognormal"], p=[0.2, 0.2, 0.2, 0.15, 0.25])
+    if law == "mono":
+        populations = [{"name": "grains", "radius": 1.0}]
+        r_min, r_max = 1.0, 1.0
+    elif law.startswith("bi"):
+        ratio = float(law[2:])
+        populations = [{"name": "large", "radius": 1.0, "number_fraction": 0.3},
+                       {"name": "small", "radius": 1.0 / ratio, "number_fraction": 0.7}]
+        r_min, r_max = 1.0 / ratio, 1.0
+    else:
+        sigma = float(rng.uniform(0.1, 0.4))
+        r_min, r_max = 0.5, 1.6
+        populations = [{"name": "powder", "radius": {"distribution": "lognormal", "mean": 1.0,
+                                                     "sigma": round(sigma, 3), "min": r_min,
+                                                     "max": r_max}}]
+        law = f"lognormal s={sigma:.2f}"
+    contacts = rng.choice(["none", "gap", "neck"])
+    mesh: dict[str, Any] = {"formats": ["vtu"]}
+    if contacts == "gap":
+        mesh.update(contacts="gap", gap=float(rng.choice([0.02, 0.05])))
+    elif contacts == "neck":
+        mesh.update(contacts="neck", neck_radius=float(rng.choice([0.1, 0.2, 0.3])))
+    order = 2 if rng.random() < 0.2 else 1
+    fraction = float(rng.choice([1.0, 0.5, 1.0 / 3.0, 0.25]))
+    diameters = int(rng.integers(4, 13))
+    height = float(rng.uniform(1.5, 3.0)) * 2.0 * r_max
+    budget = _BUDGET / (4.0 if order == 2 else 1.0)
+    coarser = [f for f in (0.25, 1.0 / 3.0, 0.5, 1.0) if f >= fraction]
+    while True:  # shrink the box, then coarsen, then lower the bed, until the mesh fits
+        edge = diameters * 2.0 * r_max
+        if _TETS_PER_H3 * edge * edge * height / (coarser[0] * r_min) ** 3 <= budget:
+            break
+        if diameters > 4 and (len(coarser) == 1 or rng.random() < 0.7):
+            diameters -= 1
+        elif len(coarser) > 1:
+            coarser.pop(0)
+        elif height > 2.2 * r_max:
+            height = max(2.2 * r_max, 0.8 * height)
+        else:
+            break
+    fraction = coarser[0]
+    mesh.update(size=round(fraction * r_min, 6), order=order)
+    edge = diameters * 2.0 * r_max
+    scene = {"container": {"size": [edge, edge * float(rng.uniform(0.8, 1.0)), round(height, 3)],
+                           "periodic": [True, True, False]},
+             "population": populations,
+             "packing": {"method": "drop", "seed": int(rng.integers(1, 10**6)),
+                         "trials": int(rng.choice([1, 1, 4]))},
+             "mesh": mesh}
+    label = f"{law}, {diameters} diameters, contacts {contacts}, h = r/{1 / fraction:.3g}, order {order}"
+    return {"category": f"bed {law.split()[0]}", "label": label, "scene": scene}
+
+
+def _random_rotation(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                     [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                     [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+
+
+def _body_dims(rng: np.random.Generator, shape: str) -> tuple[int, list[float]]:
+    if shape == "sphere":
+        return 0, [float(rng.uniform(0.6, 1.0))] * 3
+    if shape == "spheroid":
+        aspect = float(rng.choice([0.3, 2.0, 4.0, 10.0]))
+        b = float(rng.uniform(0.35, 0.6)) if aspect < 5 else 0.3
+        return 1, [b * aspect if aspect > 1 else b, b, b] if aspect > 1 else [b, b, b * aspect]
+    if shape == "ellipsoid":
+        return 1, sorted((float(v) for v in rng.uniform(0.3, 1.2, 3)), reverse=True)
+    bottom = float(rng.uniform(0.4, 0.8))
+    top = bottom * float(rng.choice([0.02, 0.3, 0.7, 1.0]))  # near-full cones included
+    return 2, [bottom, top, float(rng.uniform(0.6, 1.8))]
+
+
+def _bodies(rng: np.random.Generator) -> dict[str, Any]:
+    """A random layout of bodies in a periodic cell, certified by bounding spheres."""
+    from rvegen.shapes import body_bounding_radius
+
+    mix = rng.choice(["sphere", "spheroid", "ellipsoid", "cone", "mixture"])
+    periodic = [True, True, True] if rng.random() < 0.6 else [True, True, False]
+    edge = float(rng.uniform(3.0, 5.0))
+    box = np.array([[0.0, 0.0, 0.0], [edge, edge * float(rng.uniform(0.8, 1.2)), edge]])
+    size = box[1] - box[0]
+    shapes = ["sphere", "spheroid", "ellipsoid", "cone"] if mix == "mixture" else [str(mix)]
+    target = int(rng.integers(3, 9))
+    kinds, centres, rotations, dims, phases = [], [], [], [], []
+    anchors = [box[0] + 0.02 * size * rng.uniform(-1, 1, 3),  # a corner
+               np.array([box[0, 0], box[0, 1], 0.0]) + np.array([0, 0, 1]) * rng.uniform(0, size[2]),
+               np.array([0.0, 0.0, box[0, 2]]) + rng.uniform(0.2, 0.8, 3) * size * [1, 1, 0]]
+    for attempt in range(2000):
+        if len(kinds) >= target:
+            break
+        shape = shapes[int(rng.integers(len(shapes)))]
+        kind, d = _body_dims(rng, shape)
+        reach = float(body_bounding_radius(np.array([kind]), np.array([d]))[0])
+        if attempt < len(anchors) and len(kinds) == attempt:
+            centre = anchors[attempt].astype(float)
+        else:
+            centre = box[0] + rng.uniform(0, 1, 3) * size
+        for axis in range(3):
+            if not periodic[axis]:  # closed axis: keep the body inside
+                centre[axis] = float(np.clip(centre[axis], box[0, axis] + reach,
+                                             box[1, axis] - reach))
+        if not periodic[2] and box[1, 2] - box[0, 2] < 2 * reach:
+            continue
+        if 2.04 * reach > float(size.min()):  # it would meet its own periodic image
+            continue
+        ok = True
+        for c, k, dd in zip(centres, kinds, dims):
+            other = float(body_bounding_radius(np.array([k]), np.array([dd]))[0])
+            delta = centre - c
+            delta -= np.where(periodic, size * np.round(delta / size), 0.0)
+            if np.linalg.norm(delta) < 1.02 * (reach + other):
+                ok = False
+                break
+        if ok:
+            kinds.append(kind)
+            centres.append(centre)
+            rotations.append(_random_rotation(rng))
+            dims.append(d)
+            phases.append(shapes.index(shape))
+    tangent = bool(rng.random() < 0.3)
+    label = f"{mix}, {len(kinds)} bodies, periodic {'xyz' if periodic[2] else 'xy'}"
+    return {"category": f"bodies {mix}", "label": label + (", tangent to a face" if tangent else ""),
+            "bodies": {"box": box.tolist(), "periodic": periodic, "kind": kinds,
+                       "center": [c.tolist() for c in centres],
+                       "rotation": [r.tolist() for r in rotations], "dims": dims, "phase": phases,
+                       "names": shapes, "tangent": tangent},
+            "mesh": {"size": float(rng.choice([0.15, 0.2, 0.25])), "formats": ["vtu"]}}
+
+
+def _optimised(rng: np.random.Generator) -> dict[str, Any]:
+    gap = float(rng.choice([0.0, 0.1]))
+    populations = [
+        {"name": "cones", "shape": "truncated_cone", "bottom_radius": 1.0,
+         "top_radius": float(rng.choice([0.3, 0.8])), "height": 2.0, "count": int(rng.integers(2, 5))},
+        {"name": "spheroids", "shape": "ellipsoid", "semi_axes": [float(rng.uniform(1.2, 2.0)), 0.8, 0.8],
+         "count": int(rng.integers(2, 5))}]
+    scene = {"container": {"shape": "cuboid"}, "population": populations,
+             "packing": {"method": "optimize", "starts": 1, "time_limit": 8, "gap": gap,
+                         "seed": int(rng.integers(1, 10**6))},
+             "mesh": {"relative_size": 0.5, "formats": ["vtu"]}}
+    return {"category": "optimised " + ("gap" if gap else "no gap"),
+            "label": f"{sum(p['count'] for p in populations)} bodies, gap {gap}", "scene": scene}
+
+
+def scene(seed: int) -> dict[str, Any]:
+    """The study's scene number ``seed``: a category by the plan, drawn from the seed."""
+    rng = np.random.default_rng([2026, seed])
+    kind = _PLAN[seed % len(_PLAN)]
+    drawn = {"bed": _bed, "bodies": _bodies, "optimised": _optimised}[kind](rng)
+    drawn["seed"] = seed
+    return drawn
+
+
+# ----------------------------------------------------------------------------- running
+
+
+def _packing_of(drawn: dict[str, Any]):
+    from rvegen.packing import Packing
+
+    if "bodies" in drawn:
+        b = drawn["bodies"]
+        packing = Packing(np.array(b["box"]), np.array(b["periodic"]), np.array(b["kind"]),
+                          np.array(b["center"], dtype=float), np.array(b["rotation"]),
+                          np.array(b["dims"], dtype=float), np.array(b["phase"]), list(b["names"]))
+        if b["tangent"] and packing.n:
+            from rvegen.shapes import support
+
+            # the last body just touches the lower x face, 1e-6 of its size inside
+            reach = float(support(packing, np.array([-1.0, 0.0, 0.0]))[-1])
+            packing.center[-1, 0] = packing.box[0, 0] + reach * (1 + 1e-6)
+            if not _bounding_spheres_clear(packing):  # it moved into a neighbour: undo
+                packing.center[-1, 0] = b["center"][-1][0]
+        return packing, None
+    from rvegen.pipeline import pack
+    from rvegen.scene import parse_scene
+
+    parsed = parse_scene(drawn["scene"])
+    return pack(parsed).packing, parsed
+
+
+def _bounding_spheres_clear(packing) -> bool:  # noqa: ANN001
+    """No two bounding spheres overlap (minimum images): the bodies cannot overlap."""
+    from rvegen.shapes import bounding_radius
+
+    reach = bounding_radius(packing)
+    size = packing.box[1] - packing.box[0]
+    for i in range(packing.n):
+        delta = packing.center[i + 1:] - packing.center[i]
+        delta -= np.where(packing.periodic, size * np.round(delta / size), 0.0)
+        if np.any(np.linalg.norm(delta, axis=1) < reach[i + 1:] + reach[i]):
+            return False
+    return True
+
+
+def run_one(seed: int) -> dict[str, Any]:
+    """Pack, certify, mesh and certify scene ``seed``; a row of the table."""
+    from rvegen.errors import RvegenError
+    from rvegen.mesh.mesher import mesh_packing
+    from rvegen.mesh.spec import parse_mesh
+    from rvegen.pipeline import certify
+    from rvegen.verify_mesh import certify_mesh
+
+    drawn = scene(seed)
+    row: dict[str, Any] = {"seed": seed, "category": drawn["category"], "label": drawn["label"]}
+    started = time.perf_counter()
+    try:
+        packing, parsed = _packing_of(drawn)
+        row["particles"] = int(packing.n)
+        if parsed is None:  # drawn bodies: clear by construction, checked again here
+            packing_ok = {"ok": _bounding_spheres_clear(packing), "failures": ["bounding spheres"]}
+        else:
+            packing_ok = certify(packing, parsed)
+        if not packing_ok["ok"]:
+            row.update(status="bad scene", cause="packing certificate: "
+                       + "; ".join(packing_ok["failures"]))
+            return row
+        spec = parse_mesh((drawn.get("scene") or drawn)["mesh"])
+        clock = time.perf_counter()
+        result = mesh_packing(packing, spec)
+        row["mesh_seconds"] = time.perf_counter() - clock
+        report = result.report
+        certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                                   report["expected_phase_volumes"], report["volume_tolerance"],
+                                   report["phase_names"])
+        quality = report["quality"]["minSICN"]
+        row.update(elements=report["n_elements"], sicn_min=quality["min"],
+                   sicn_median=quality["median"], below_01=quality["below_0.1"],
+                   changes=_changes(report.get("effects", {})))
+        if certificate.ok:
+            row["status"] = "ok"
+        else:
+            row.update(status="certificate", cause="; ".join(certificate.failures))
+    except RvegenError as exc:
+        row.update(status="failed", cause=str(exc))
+    except Exception as exc:  # noqa: BLE001 - the study records every failure
+        row.update(status="crashed", cause=f"{type(exc).__name__}: {exc}")
+    finally:
+        row["seconds"] = time.perf_counter() - started
+    return row
+
+
+def _changes(effects: dict[str, Any]) -> str:
+    """What the mesher changed in the geometry, in a few words."""
+    words = []
+    for key, label in (("shrunk_for_faces", "shrunk"), ("necks_resized_for_faces", "necks resized"),
+                       ("flattened_pairs", "pairs flattened")):
+        if effects.get(key):
+            words.append(f"{len(effects[key])} {label}")
+    return ", ".join(words)
+
+
+def _worker(queue_in, queue_out) -> None:  # noqa: ANN001
+    for seed in iter(queue_in.get, None):
+        queue_out.put(run_one(seed))
+
+
+def run_all(seeds: list[int], timeout: float) -> list[dict[str, Any]]:
+    """Run the scenes one at a time in a worker process; a scene past ``timeout`` is killed."""
+    context = mp.get_context("spawn")
+    rows: list[dict[str, Any]] = []
+    pending = list(seeds)
+    while pending:
+        queue_in, queue_out = context.Queue(), context.Queue()
+        worker = context.Process(target=_worker, args=(queue_in, queue_out), daemon=True)
+        worker.start()
+        for seed in pending:
+            queue_in.put(seed)
+        queue_in.put(None)
+        while pending:
+            seed = pending[0]
+            try:
+                row = queue_out.get(timeout=timeout + 60)
+            except Exception:  # noqa: BLE001 - timeout or a dead worker
+                drawn = scene(seed)
+                alive = worker.is_alive()
+                rows.append({"seed": seed, "category": drawn["category"], "label": drawn["label"],
+                             "status": "timeout" if alive else "crashed",
+                             "cause": f"no result within {timeout:.0f} s" if alive
+                             else f"worker died (exit {worker.exitcode})", "seconds": timeout})
+                pending.pop(0)
+                worker.kill()
+                worker.join()
+                break
+            pending.pop(0)
+            rows.append(row)
+            _print_row(row)
+        else:
+            worker.join(timeout=10)
+    return rows
+
+
+def _print_row(row: dict[str, Any]) -> None:
+    print(f"{row['seed']:4d} {row['status']:12s} {row.get('seconds', 0):6.1f} s "
+          f"{row.get('elements', 0):>9,} SICN {row.get('sicn_min', float('nan')):.3f}  "
+          f"{row['label']}  {row.get('cause', '')[:160]}", flush=True)
+
+
+# ----------------------------------------------------------------------------- the page
+
+
+def _table(rows: list[dict[str, Any]]) -> list[str]:
+    categories = sorted({r["category"] for r in rows})
+    lines = ["| category | scenes | meshed and certified | median s | median elements "
+             "| min SICN (worst / median) | median SICN |", "|---|---|---|---|---|---|---|"]
+    for category in categories + ["all"]:
+        group = [r for r in rows if category in ("all", r["category"])]
+        ok = [r for r in group if r["status"] == "ok"]
+        meshed = [r for r in group if "elements" in r]
+
+        def med(key, subset=meshed):  # noqa: ANN001, ANN202
+            values = [r[key] for r in subset if key in r]
+            return float(np.median(values)) if values else float("nan")
+
+        worst = min((r["sicn_min"] for r in meshed), default=float("nan"))
+        name = f"**{category}**" if category == "all" else category
+        lines.append(f"| {name} | {len(group)} | {len(ok)} ({100 * len(ok) / max(1, len(group)):.0f} %) "
+                     f"| {med('seconds', group):.1f} | {med('elements'):,.0f} | {worst:.3f} / "
+                     f"{med('sicn_min'):.3f} | {med('sicn_median'):.3f} |")
+    return lines
+
+
+def _contacts_table(rows: list[dict[str, Any]]) -> list[str]:
+    lines = ["| beds with contacts | scenes | certified | min SICN (worst) | elements below SICN 0.1 |",
+             "|---|---|---|---|---|"]
+    for contacts in ("none", "gap", "neck"):
+        group = [r for r in rows if r["category"].startswith("bed") and f"contacts {contacts}" in r["label"]]
+        meshed = [r for r in group if "elements" in r]
+        lines.append(f"| {contacts} | {len(group)} | {sum(r['status'] == 'ok' for r in group)} | "
+                     f"{min((r['sicn_min'] for r in meshed), default=float('nan')):.3f} | "
+                     f"{sum(r.get('below_01', 0) for r in meshed):,} |")
+    return lines
+
+
+def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) -> None:
+    failures = [r for r in rows if r["status"] != "ok"]
+    lines = ["# Robustness: every scene meshes", "",
+             f"Generated by `python pipelines/robustness.py` on {len(rows)} seeded scenes "
+             "(numbers in `docs/data/robustness.json`). Machine: "
+             f"{machine()}.", "",
+             "Each scene is drawn from its seed alone (`pipelines/robustness.py`, function `scene`), "
+             "packed, certified as a packing, meshed, and the mesh certified independently "
+             "(positive volumes, box volume, conformity, periodic node matching, phase volumes). "
+             "`python pipelines/robustness.py --only SEED` reruns one.", "",
+             "## Now", "", *_table(rows), "", *_contacts_table(rows), ""]
+    if failures:
+        lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
+        lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
+                  for r in failures]
+        lines.append("")
+    changed = [r for r in rows if r.get("changes")]
+    if changed:
+        lines += ["### Geometry the mesher changed", "",
+                  f"{len(changed)} scenes; each change is listed in the scene's `mesh.json` "
+                  "(`effects`).", "", "| seed | scene | changes |", "|---|---|---|"]
+        lines += [f"| {r['seed']} | {r['label']} | {r['changes']} |" for r in changed[:40]]
+        lines.append("")
+    if before:
+        lines += ["## Before (rvegen 0.3, the same scenes)", "", *_table(before), "",
+                  *_contacts_table(before), "", "Causes of failure then:", ""]
+        causes: dict[str, int] = {}
+        for r in before:
+            if r["status"] != "ok":
+                key = _cause_class(r.get("cause", r["status"]))
+                causes[key] = causes.get(key, 0) + 1
+        lines += [f"- {count} × {cause}" for cause, count in sorted(causes.items(), key=lambda kv: -kv[1])]
+        lines.append("")
+    (DOCS / "robustness.md").write_text("\n".join(lines) + "\n")
+
+
+def _cause_class(cause: str) -> str:
+    for key in ("nodes without partner", "has 4 vertices", "vertices, whereas", "HXT 3D mesh failed",
+                "periodic partners", "phase_volumes", "conformity", "positive_volumes",
+                "no result within", "worker died"):
+        if key in cause:
+            return {"has 4 vertices": "vertices, whereas"}.get(key, key)
+    return cause[:120]
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=300)
+    parser.add_argument("--first", type=int, default=0)
+    parser.add_argument("--timeout", type=float, default=300.0)
+    parser.add_argument("--only", type=int, nargs="*")
+    parser.add_argument("--save-as-before", action="store_true",
+                        help="store this run as the 'before' table")
+    args = parser.parse_args(argv)
+    if args.only:
+        for seed in args.only:
+            _print_row(run_one(seed))
+        return
+    seeds = list(range(args.first, args.first + args.scenes))
+    rows = run_all(seeds, args.timeout)
+    path = DATA / "robustness.json"
+    stored = json.loads(path.read_text()) if path.is_file() else {}
+    if args.save_as_before:
+        stored["before"] = rows
+    else:
+        stored["rows"] = rows
+    path.write_text(json.dumps(stored, indent=1))
+    if "rows" in stored:
+        write_page(stored["rows"], stored.get("before"))
+
+
+if __name__ == "__main__":
+    main()

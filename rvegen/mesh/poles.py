@@ -1,0 +1,128 @@
+"""Where the parametric poles and seam of each round body go.
+
+OpenCASCADE parametrises a sphere (and so an ellipsoid, a dilated sphere) by
+longitude and latitude: two singular poles and a seam meridian. When a box
+plane, a neck plane or a contact passes close to a pole, the cut curve runs
+through the singularity of the parameter plane; gmsh's surface mesher then
+fails on that piece, splits its boundary edges and tries again, and so changes
+the 1-D mesh of one periodic curve but not of its partner ("curve N has 11
+vertices, whereas correspondant M has 5"). The body is the same whichever way
+its parametrisation turns, so each body's poles are turned to the direction,
+of a fixed set, farthest from every plane and contact that cuts it. Periodic
+images are copies of one solid, so they turn alike.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from rvegen.mesh.effects import Prepared
+from rvegen.packing import ELLIPSOID, SPHERE
+from rvegen.shapes import bounding_radius
+
+__all__ = ["pole_frames"]
+
+
+def _directions(count: int = 48) -> NDArray[np.float64]:
+    """Unit vectors spread over a hemisphere (a Fibonacci set), the axes first."""
+    k = np.arange(count) + 0.5
+    z = k / count
+    phi = np.pi * (1.0 + 5.0**0.5) * k
+    rho = np.sqrt(1.0 - z * z)
+    spread = np.c_[rho * np.cos(phi), rho * np.sin(phi), z]
+    return np.concatenate([np.eye(3), spread])
+
+
+_CANDIDATES = _directions()
+
+
+def _planes(centre: NDArray, reach: float, box: NDArray, periodic: NDArray
+            ) -> list[tuple[NDArray, float]]:
+    """Box planes (normal, offset) that come within ``reach`` of ``centre``, periodic copies too."""
+    out = []
+    size = box[1] - box[0]
+    for axis in range(3):
+        normal = np.eye(3)[axis]
+        if periodic[axis]:
+            first = np.floor((centre[axis] - reach - box[0, axis]) / size[axis])
+            last = np.ceil((centre[axis] + reach - box[0, axis]) / size[axis])
+            offsets = box[0, axis] + size[axis] * np.arange(first, last + 1)
+        else:
+            offsets = box[:, axis]
+        out += [(normal, float(o)) for o in offsets if abs(o - centre[axis]) <= reach]
+    return out
+
+
+def _features(prepared: Prepared) -> tuple[list[list[tuple[NDArray, float]]], list[list[NDArray]]]:
+    """Per body: the planes that cut it and the points where it touches another body."""
+    bodies = prepared.bodies
+    reach = bounding_radius(bodies)
+    planes = [_planes(bodies.center[k], float(reach[k]), prepared.box, bodies.periodic)
+              for k in range(bodies.n)]
+    points: list[list[NDArray]] = [[] for _ in range(bodies.n)]
+    for neck in prepared.necks:
+        planes[neck.first].append((neck.axis, float(neck.axis @ neck.plane)))
+        other = neck.plane + neck.shift
+        planes[neck.second].append((neck.axis, float(neck.axis @ other)))
+    size = prepared.box[1] - prepared.box[0]
+    for i, j in prepared.contact_pairs:
+        delta = bodies.center[j] - bodies.center[i]
+        delta -= np.where(bodies.periodic, size * np.round(delta / size), 0.0)
+        share = reach[i] / (reach[i] + reach[j])  # the contact point of two spheres
+        points[i].append(bodies.center[i] + share * delta)
+        points[j].append(bodies.center[j] - (1.0 - share) * delta)
+    return planes, points
+
+
+def _clearance(poles: NDArray, planes: list[tuple[NDArray, float]], points: list[NDArray]) -> float:
+    """Smallest distance of the given pole points to any plane or contact point."""
+    best = np.inf
+    for normal, offset in planes:
+        best = min(best, float(np.min(np.abs(poles @ normal - offset))))
+    for point in points:
+        best = min(best, float(np.min(np.linalg.norm(poles - point, axis=1))))
+    return best
+
+
+def _frame(pole: NDArray, seam: NDArray) -> NDArray[np.float64]:
+    """Rotation taking the body's z axis to ``pole`` and its x axis towards ``seam``."""
+    seam = seam - (seam @ pole) * pole
+    seam /= np.linalg.norm(seam)
+    return np.c_[seam, np.cross(pole, seam), pole]
+
+
+def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
+    """For each body, the rotation to apply to its parametrisation before it is placed.
+
+    For a sphere the body is turned as a whole; for an ellipsoid the unit sphere
+    is turned before it is stretched, which leaves the surface unchanged. Other
+    bodies get the identity.
+    """
+    bodies = prepared.bodies
+    frames = np.tile(np.eye(3), (bodies.n, 1, 1))
+    planes, points = _features(prepared)
+    for k in range(bodies.n):
+        if bodies.kind[k] not in (SPHERE, ELLIPSOID) or not (planes[k] or points[k]):
+            continue
+        stretch = bodies.rotation[k] @ np.diag(bodies.dims[k])  # unit sphere -> body
+        centre = bodies.center[k]
+        # an ellipsoid keeps its poles on a body axis: a sphere turned obliquely and
+        # then stretched becomes a B-spline that OpenCASCADE cuts wrongly (a face
+        # 10 % smaller on one side of the box than its periodic image)
+        candidates = _CANDIDATES if bodies.kind[k] == SPHERE else np.eye(3)
+        scores = [_clearance(centre + np.array([1.0, -1.0])[:, None] * (stretch @ v), planes[k],
+                             points[k]) for v in candidates]
+        pole = candidates[int(np.argmax(scores))]
+        if bodies.kind[k] == ELLIPSOID:
+            frames[k] = np.roll(np.eye(3), 2 - int(np.argmax(pole)), axis=1)  # z -> pole
+            continue
+        helper = np.eye(3)[int(np.argmin(np.abs(pole)))]
+        first = np.cross(pole, helper)
+        first /= np.linalg.norm(first)
+        seams = [np.cos(a) * first + np.sin(a) * np.cross(pole, first)
+                 for a in np.pi * np.arange(8) / 4]
+        seam_scores = [_clearance((centre + stretch @ s)[None, :], planes[k], points[k])
+                       for s in seams]
+        frames[k] = _frame(pole, seams[int(np.argmax(seam_scores))])
+    return frames
