@@ -174,12 +174,12 @@ def _periodic_pieces(occ: Any, base: int, shifts: list[NDArray], box: NDArray,
         occ.remove([(3, t) for t in sorted(leftovers)], recursive=True)
     out = []
     for tag in pieces:
-        shift = next((s for s, members in zip(shifts, in_cells) if tag in members), None)
-        if shift is None:  # a sliver outside every cell the body reaches: nothing of it is in the box
+        cell = next((c for c, members in enumerate(in_cells) if tag in members), None)
+        if cell is None:  # a sliver outside every cell the body reaches: nothing of it is in the box
             occ.remove([(3, tag)], recursive=True)
             continue
-        if np.any(shift):
-            occ.translate([(3, tag)], *(float(v) for v in shift))
+        if np.any(shifts[cell]):
+            occ.translate([(3, tag)], *(float(v) for v in shifts[cell]))
         out.append(tag)
     return out
 

@@ -20,6 +20,7 @@ from rvegen.mesh.effects import Prepared, prepare
 from rvegen.mesh.extract import Extracted, extract
 from rvegen.mesh.geometry import Model, add_physical_groups, build_model, set_periodic
 from rvegen.mesh.session import gmsh_session
+from rvegen.mesh.sizing import contact_fields
 from rvegen.mesh.spec import ALGORITHMS, MeshSpec
 from rvegen.packing import Packing
 from rvegen.shapes import inradius
@@ -38,99 +39,6 @@ class MeshResult:
     names: list[str]
     report: dict[str, Any] = field(default_factory=dict)
     msh: dict[str, bytes] = field(default_factory=dict)
-
-
-def _contact_points(prepared: Prepared, spec: MeshSpec) -> np.ndarray:
-    """Centres of the neck disks, or midpoints of the opened gaps."""
-    if prepared.necks:
-        return np.array([n.plane for n in prepared.necks])
-    if spec.contacts == "gap" and len(prepared.contact_pairs):
-        bodies = prepared.bodies
-        size = prepared.box[1] - prepared.box[0]
-        d = bodies.center[prepared.contact_pairs[:, 1]] - bodies.center[prepared.contact_pairs[:, 0]]
-        d -= np.where(bodies.periodic, size * np.round(d / size), 0.0)
-        return bodies.center[prepared.contact_pairs[:, 0]] + 0.5 * d
-    return np.zeros((0, 3))
-
-
-def _neck_fields(gmsh: Any, prepared: Prepared, size: float, refinement: float) -> float:
-    """Refine along the neck circles, where a thin wedge of matrix meets each neck.
-
-    Returns the smallest size imposed. Distance/Threshold fields on existing
-    curves: no entities are added, so periodic constraints stay intact.
-    """
-    box = prepared.box
-    length = box[1] - box[0]
-    curves: set[int] = set()
-    finest = size
-    for neck in prepared.necks:  # the rim circle of each neck disk
-        centre, radius = neck.plane, neck.radius
-        half = radius * np.sqrt(np.maximum(0.0, 1.0 - neck.axis**2)) + 1e-6 * radius
-        finest = min(finest, max(refinement * radius, 0.05 * size))
-        for shift in _periodic_copies(centre, half, box, prepared.bodies.periodic, length):
-            lo, hi = centre - half + shift, centre + half + shift
-            curves.update(t for _, t in gmsh.model.getEntitiesInBoundingBox(*lo, *hi, 1))
-    if not curves:
-        return size
-    distance = gmsh.model.mesh.field.add("Distance")
-    gmsh.model.mesh.field.setNumbers(distance, "CurvesList", sorted(curves))
-    gmsh.model.mesh.field.setNumber(distance, "Sampling", 24)
-    threshold = gmsh.model.mesh.field.add("Threshold")
-    gmsh.model.mesh.field.setNumber(threshold, "InField", distance)
-    gmsh.model.mesh.field.setNumber(threshold, "SizeMin", finest)
-    gmsh.model.mesh.field.setNumber(threshold, "SizeMax", size)
-    gmsh.model.mesh.field.setNumber(threshold, "DistMin", finest)
-    gmsh.model.mesh.field.setNumber(threshold, "DistMax", finest + size)
-    gmsh.model.mesh.field.setAsBackgroundMesh(threshold)
-    return finest
-
-
-def _periodic_copies(centre, half, box, periodic, length) -> list[np.ndarray]:
-    shifts = [np.zeros(3)]
-    for axis in np.flatnonzero(periodic):
-        extra = []
-        for shift in shifts:
-            if centre[axis] - half[axis] < box[0, axis]:
-                extra.append(shift + length[axis] * np.eye(3)[axis])
-            if centre[axis] + half[axis] > box[1, axis]:
-                extra.append(shift - length[axis] * np.eye(3)[axis])
-        shifts += extra
-    return shifts
-
-
-def _size_fields(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float) -> None:
-    """Finer elements where particles meet: at neck disks and across opened gaps.
-
-    A size callback (no extra model entities, which would disturb periodic
-    constraints): the size grows linearly from ``contact_refinement * size``
-    within ``d_min`` of a contact point to ``size`` at ``d_min + 2 size``.
-    """
-    points = _contact_points(prepared, spec)
-    if not len(points) or spec.contact_refinement >= 1.0:
-        return
-    from scipy.spatial import cKDTree
-
-    box = prepared.box
-    length = box[1] - box[0]
-    d_min = max(max((n.radius for n in prepared.necks), default=0.0), 0.5 * size)
-    d_max = d_min + 2.0 * size
-    images = [points]
-    for axis in np.flatnonzero(prepared.bodies.periodic):  # images near the faces
-        for sign in (-1.0, 1.0):
-            shifted = points.copy()
-            shifted[:, axis] += sign * length[axis]
-            inside = np.all((shifted > box[0] - d_max) & (shifted < box[1] + d_max), axis=1)
-            images.append(shifted[inside])
-    tree = cKDTree(np.concatenate(images))
-    fine = size * spec.contact_refinement
-
-    def callback(dim, tag, x, y, z, lc):  # noqa: ANN001, ARG001 - gmsh's signature
-        distance, _ = tree.query((x, y, z), distance_upper_bound=d_max)
-        if distance >= d_max:
-            return lc
-        return min(lc, fine + (size - fine) * max(0.0, distance - d_min) / (d_max - d_min))
-
-    gmsh.model.mesh.setSizeCallback(callback)
 
 
 def _options(gmsh: Any, spec: MeshSpec, size: float, r_min: float) -> None:
@@ -215,11 +123,9 @@ def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float,
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
     set_periodic(gmsh, model, prepared.box)
     _options(gmsh, spec, size, r_min)
-    if prepared.necks and spec.contact_refinement < 1.0:
-        finest = _neck_fields(gmsh, prepared, size, spec.contact_refinement)
+    if spec.contact_refinement < 1.0:
+        finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
-    elif not prepared.necks:
-        _size_fields(gmsh, prepared, spec, size)
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
@@ -303,7 +209,7 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
             found = _SPLIT.findall(str(exc))
             if not found or attempt == attempts - 1:
                 raise
-            for slave, n_slave, master, n_master in found:
+            for _slave, n_slave, master, n_master in found:
                 count = max(int(n_slave), int(n_master), fixed.get(int(master), 0))
                 fixed[int(master)] = count
                 _, points = gmsh.model.getAdjacencies(1, int(master))

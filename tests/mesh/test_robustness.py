@@ -1,0 +1,63 @@
+"""A slice of the robustness study (pipelines/robustness.py): scenes that failed to mesh
+or to certify in rvegen 0.3, one per class of failure fixed, each meshed and certified.
+
+The whole study runs from pipelines/ (docs/robustness.md).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "pipelines"))
+
+import robustness  # noqa: E402
+
+from rvegen.mesh.mesher import mesh_packing  # noqa: E402
+from rvegen.mesh.spec import parse_mesh  # noqa: E402
+from rvegen.packing import TRUNCATED_CONE, Packing  # noqa: E402
+from rvegen.verify_mesh import certify_mesh  # noqa: E402
+
+#: seed -> what failed in 0.3
+FIXED = {
+    4: "lognormal bed: a box plane passed 0.002 r from a sphere's pole axis; gmsh split one "
+       "periodic curve but not its partner",
+    10: "mixture of spheroids, ellipsoids and cones, periodic in x, y and z",
+    11: "ellipsoids across a corner: face surfaces padded by 5e-6 went unpaired "
+        "('nodes without partner')",
+    13: "spheroids of aspect up to 10, periodic in x, y and z",
+    15: "ellipsoids: a face and its periodic image cut separately differed by 0.4 % in area",
+    16: "spheroids, one tangent to a face within 1e-6: an image face 10 % smaller",
+    32: "ellipsoids, periodic in x and y: a cut face with no periodic partner",
+}
+
+
+@pytest.mark.parametrize("seed", sorted(FIXED))
+def test_study_scene_meshes_and_certifies(seed: int) -> None:
+    row = robustness.run_one(seed)
+    assert row["status"] == "ok", f"{FIXED[seed]}: {row.get('cause')}"
+    assert row["elements"] > 0 and row["sicn_min"] > 0.0
+
+
+def test_scenes_are_reproducible_from_their_seed() -> None:
+    assert robustness.scene(123) == robustness.scene(123)
+    kinds = {robustness.scene(s)["category"].split()[0] for s in range(20)}
+    assert kinds == {"bed", "bodies", "optimised"}
+
+
+def test_cylinders_are_truncated_cones_with_equal_radii() -> None:
+    """OpenCASCADE's cone refuses equal radii; the mesher builds a cylinder."""
+    box = np.array([[0.0, 0.0, 0.0], [3.0, 3.0, 3.0]])
+    packing = Packing(box, np.array([True, True, True]), np.array([TRUNCATED_CONE]),
+                      np.array([[0.1, 1.5, 1.5]]), np.eye(3)[None], np.array([[0.6, 0.6, 1.2]]),
+                      np.array([0]), ["rods"])
+    result = mesh_packing(packing, parse_mesh({"size": 0.25, "formats": ["vtu"]}))
+    report = result.report
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures
+    assert report["expected_phase_volumes"]["1"] == pytest.approx(np.pi * 0.36 * 1.2, rel=1e-6)
