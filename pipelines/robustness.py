@@ -313,8 +313,10 @@ def _worker(queue_in, queue_out) -> None:  # noqa: ANN001
         queue_out.put(run_one(seed))
 
 
-def run_all(seeds: list[int], timeout: float) -> list[dict[str, Any]]:
-    """Run the scenes one at a time in a worker process; a scene past ``timeout`` is killed."""
+def run_all(seeds: list[int], timeout: float, save=None) -> list[dict[str, Any]]:  # noqa: ANN001
+    """Run the scenes one at a time in a worker process; a scene past ``timeout`` is killed.
+
+    ``save(rows)`` is called after every scene, so a partial run keeps its table."""
     context = mp.get_context("spawn")
     rows: list[dict[str, Any]] = []
     pending = list(seeds)
@@ -337,12 +339,15 @@ def run_all(seeds: list[int], timeout: float) -> list[dict[str, Any]]:
                              "cause": f"no result within {timeout:.0f} s" if alive
                              else f"worker died (exit {worker.exitcode})", "seconds": timeout})
                 pending.pop(0)
+                _print_row(rows[-1])
                 worker.kill()
                 worker.join()
                 break
             pending.pop(0)
             rows.append(row)
             _print_row(row)
+            if save is not None:
+                save(rows)
         else:
             worker.join(timeout=10)
     return rows
@@ -441,6 +446,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--first", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=300.0)
     parser.add_argument("--only", type=int, nargs="*")
+    parser.add_argument("--json", type=Path, default=DATA / "robustness.json",
+                        help="where the rows go (a part of a study split over processes)")
+    parser.add_argument("--merge", type=Path, nargs="*",
+                        help="add the rows of these files to --json and write the page")
     parser.add_argument("--save-as-before", action="store_true",
                         help="store this run as the 'before' table")
     args = parser.parse_args(argv)
@@ -449,16 +458,26 @@ def main(argv: list[str] | None = None) -> None:
             _print_row(run_one(seed))
         return
     seeds = list(range(args.first, args.first + args.scenes))
-    rows = run_all(seeds, args.timeout)
-    path = DATA / "robustness.json"
+    path = args.json
     stored = json.loads(path.read_text()) if path.is_file() else {}
-    if args.save_as_before:
-        stored["before"] = rows
-    else:
-        stored["rows"] = rows
-    path.write_text(json.dumps(stored, indent=1))
-    if "rows" in stored:
+    if args.merge:
+        seen = {r["seed"] for r in stored.get("rows", [])}
+        for part in args.merge:
+            stored["rows"] = stored.get("rows", []) + [
+                r for r in json.loads(part.read_text()).get("rows", []) if r["seed"] not in seen]
+        stored["rows"].sort(key=lambda r: r["seed"])
+        path.write_text(json.dumps(stored, indent=1))
         write_page(stored["rows"], stored.get("before"))
+        return
+    key = "before" if args.save_as_before else "rows"
+
+    def save(rows: list[dict[str, Any]]) -> None:
+        stored[key] = rows
+        path.write_text(json.dumps(stored, indent=1))
+        if "rows" in stored:
+            write_page(stored["rows"], stored.get("before"))
+
+    save(run_all(seeds, args.timeout, save))
 
 
 if __name__ == "__main__":

@@ -260,6 +260,7 @@ def run(scene: Scene, out: str | os.PathLike,
 def _mesh_summary(report: dict[str, Any]) -> dict[str, Any]:
     """The few mesh numbers ``metrics.json`` repeats from ``mesh.json``."""
     return {key: report[key] for key in ("n_nodes", "n_elements", "element_size", "order",
-                                         "volume_fraction", "files") if key in report} | {
+                                         "volume_fraction", "files", "warnings")
+            if key in report} | {
         "quality": {name: {k: v for k, v in q.items()} for name, q in report["quality"].items()},
         "certificate_ok": report.get("certificate", {}).get("ok")}

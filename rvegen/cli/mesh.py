@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -49,6 +50,8 @@ def execute(args: argparse.Namespace) -> int:
 
     report = mesh_stage(packing, spec, args.out, packing.population_names,
                         stage_printer(args.quiet))
+    for warning in report.get("warnings", []):
+        print(f"warning: {warning}", file=sys.stderr)
     if not args.quiet:
         q = report["quality"]["minSICN"]
         print(f"{report['n_elements']} elements ({report['n_nodes']} nodes), volume fraction "

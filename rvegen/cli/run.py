@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from rvegen.cli.common import add_scene_arguments, report_line, run_scene
 
@@ -22,6 +23,8 @@ def execute(args: argparse.Namespace) -> int:
         print(f"wrote {args.out}/packing.npz and {args.out}/metrics.json")
         if "mesh" in document:
             mesh = document["mesh"]
+            for warning in mesh.get("warnings", []):
+                print(f"warning: {warning}", file=sys.stderr)
             print(f"mesh: {mesh['n_elements']} elements, volume fraction "
                   f"{mesh['volume_fraction'].get('meshed', float('nan')):.4f} meshed / "
                   f"{mesh['volume_fraction']['cad']:.4f} exact, certificate "

@@ -250,8 +250,12 @@ def _periodic_pairs(gmsh: Any, faces: dict[str, list[int]], box: NDArray,
     return pairs
 
 
-def build_model(gmsh: Any, prepared: Prepared) -> Model:
-    """Build, fragment and tag the OCC model in the open gmsh session."""
+def build_model(gmsh: Any, prepared: Prepared, model: Model | None = None) -> Model:
+    """Build, fragment and tag the OCC model in the open gmsh session.
+
+    ``model`` (filled in place when given) lets a caller name the particles of
+    an entity even when a later step of the build fails.
+    """
     occ = gmsh.model.occ
     box = prepared.box
     size = box[1] - box[0]
@@ -259,7 +263,8 @@ def build_model(gmsh: Any, prepared: Prepared) -> Model:
     tools, owner = _particle_solids(occ, prepared)
     _, children = occ.fragment([(3, box_tag)], tools)
     occ.synchronize()
-    model = Model(n_images=len(tools))
+    model = model if model is not None else Model()
+    model.n_images = len(tools)
     for (_, tool), pieces in zip(tools, children[1:]):
         for _, volume in pieces:
             model.volume_particle.setdefault(volume, owner[tool])
@@ -275,6 +280,23 @@ def build_model(gmsh: Any, prepared: Prepared) -> Model:
     model.face_surfaces = _faces(gmsh, box)
     model.periodic_pairs = _periodic_pairs(gmsh, model.face_surfaces, box, prepared.bodies.periodic)
     return model
+
+
+def particles_of(gmsh: Any, model: Model, dim: int, tag: int) -> list[int]:
+    """The particles (rows of the packing) whose volumes hold the entity ``(dim, tag)``."""
+    entities = {(dim, tag)}
+    while entities and min(d for d, _ in entities) < 3:
+        up = set()
+        for d, t in entities:
+            if d == 3:
+                up.add((d, t))
+                continue
+            higher, _ = gmsh.model.getAdjacencies(d, t)
+            up.update((d + 1, int(h)) for h in higher)
+        if up == entities:
+            break
+        entities = up
+    return sorted({model.volume_particle.get(t, -1) for d, t in entities if d == 3} - {-1})
 
 
 def add_physical_groups(gmsh: Any, model: Model, phase_of_particle: NDArray[np.int64],

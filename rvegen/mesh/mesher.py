@@ -18,7 +18,7 @@ import numpy as np
 from rvegen.errors import StageError
 from rvegen.mesh.effects import Prepared, prepare
 from rvegen.mesh.extract import Extracted, extract
-from rvegen.mesh.geometry import Model, add_physical_groups, build_model, set_periodic
+from rvegen.mesh.geometry import Model, add_physical_groups, build_model, particles_of, set_periodic
 from rvegen.mesh.session import gmsh_session
 from rvegen.mesh.sizing import contact_fields
 from rvegen.mesh.spec import ALGORITHMS, MeshSpec
@@ -110,19 +110,68 @@ def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = Non
     except Exception as exc:
         raise StageError(f"gmsh failed: {exc}{_contacts_hint(prepared)}") from exc
     result.report["timings"] = timings
+    result.report["warnings"] = _warnings(prepared, spec, result.report)
     return result
+
+
+def _warnings(prepared: Prepared, spec: MeshSpec, report: dict[str, Any]) -> list[str]:
+    """Point contacts left as they are: a documented limitation, named pair by pair."""
+    pairs = prepared.contact_pairs
+    if spec.contacts is not None or not len(pairs) or not prepared.bodies.is_spheres:
+        return []
+    shown = ", ".join(f"{i}-{j}" for i, j in pairs[:8]) + (", ..." if len(pairs) > 8 else "")
+    worst = report["quality"]["minSICN"]["min"]
+    return [f"{len(pairs)} particle pair(s) touch (within contact_tolerance "
+            f"{spec.contact_tolerance:g} of the smaller radius): {shown}; point contacts are "
+            f"meshed as they are, with flat elements there (SICN min {worst:.3f}); set "
+            "mesh.contacts = \"gap\" or \"neck\" to model them"]
 
 
 def _mesh_in_session(gmsh: Any, prepared: Prepared, spec: MeshSpec, size: float, r_min: float,
                      names: list[str], timings: dict[str, float],
                      progress: Callable[[str], None]) -> MeshResult:
+    model = Model()
+    try:
+        return _mesh_model(gmsh, model, prepared, spec, size, r_min, names, timings, progress)
+    except Exception as exc:
+        raise RuntimeError(f"{exc}{_where(gmsh, model, prepared, str(exc))}") from exc
+
+
+_ENTITY = re.compile(r"(surface|curve) (\d+)")
+
+
+def _where(gmsh: Any, model: Model, prepared: Prepared, message: str) -> str:
+    """Which particles hold the surfaces and curves a gmsh error names, and where."""
+    found = []
+    for word, tag in dict.fromkeys(_ENTITY.findall(message)):
+        dim = 2 if word == "surface" else 1
+        try:
+            particles = particles_of(gmsh, model, dim, int(tag))
+            box = np.array(gmsh.model.getBoundingBox(dim, int(tag)))
+        except Exception:  # noqa: BLE001 - the model may be half built
+            continue
+        centre = np.round(0.5 * (box[:3] + box[3:]), 4).tolist()
+        who = ", ".join(str(p) for p in particles) or "the matrix only"
+        found.append(f"{word} {tag} at {centre} (particles {who})")
+    return f" [{'; '.join(found)}]" if found else ""
+
+
+def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, size: float,
+                r_min: float, names: list[str], timings: dict[str, float],
+                progress: Callable[[str], None]) -> MeshResult:
     clock = time.perf_counter()
     progress(f"geometry: {prepared.bodies.n} particles with their periodic images, fragment")
-    model = build_model(gmsh, prepared)
+    build_model(gmsh, prepared, model)
     timings["geometry"] = time.perf_counter() - clock
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
     set_periodic(gmsh, model, prepared.box)
     _options(gmsh, spec, size, r_min)
+    if prepared.bodies.is_spheres and size <= r_min * (1.0 + 1e-9):
+        # at a size up to the smallest radius, curvature never binds on a sphere;
+        # it would only pull the size down on neck rims and on small circles where a box
+        # face grazes a sphere, and spread that from the boundary (4 x the elements of a
+        # neck bed for the same quality)
+        gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
     if spec.contact_refinement < 1.0:
         finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))

@@ -5,7 +5,7 @@
   be tiny, but they must not be larger than the wedge is wide a little way
   off the rim. A Distance field on the rim curves drives a Threshold field:
   ``s_rim = min(h, a / 2)`` on the rim (a the neck radius), growing to ``h``
-  over ``3 (h - s_rim)``.
+  over ``h - s_rim``.
 - **Gaps**: between two spheres opened by ``gap`` the matrix is a lens,
   ``t(rho) = g + rho^2 / r`` thick at distance ``rho`` from the axis of the
   pair. Elements follow ``1.5 t``: a Threshold on the distance to the gap's
@@ -85,7 +85,7 @@ def _neck_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> t
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "CurvesList", curves)
         gmsh.model.mesh.field.setNumber(distance, "Sampling", 32)
-        fields.append(_threshold(gmsh, distance, s_rim, size, 0.0, 3.0 * (size - s_rim)))
+        fields.append(_threshold(gmsh, distance, s_rim, size, 0.0, size - s_rim))
     return fields, finest
 
 

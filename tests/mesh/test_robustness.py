@@ -61,3 +61,34 @@ def test_cylinders_are_truncated_cones_with_equal_radii() -> None:
                                report["phase_names"])
     assert certificate.ok, certificate.failures
     assert report["expected_phase_volumes"]["1"] == pytest.approx(np.pi * 0.36 * 1.2, rel=1e-6)
+
+
+def test_touching_spheres_left_as_they_are_are_named_in_a_warning() -> None:
+    box = np.array([[0.0, 0.0, 0.0], [4.0, 3.0, 3.0]])
+    packing = Packing.spheres(np.array([[1.0, 1.5, 1.5], [2.6, 1.5, 1.5]]), np.array([0.8, 0.8]),
+                              box=box)
+    result = mesh_packing(packing, parse_mesh({"size": 0.3, "formats": ["vtu"]}))
+    (warning,) = result.report["warnings"]
+    assert "0-1" in warning and 'mesh.contacts = "gap"' in warning
+    gapped = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": "gap",
+                                               "formats": ["vtu"]}))
+    assert gapped.report["warnings"] == []
+
+
+def test_a_failure_names_the_particles_of_the_entity() -> None:
+    """particles_of walks up from a surface or curve to the particles that hold it."""
+    from rvegen.mesh.effects import prepare
+    from rvegen.mesh.geometry import build_model, particles_of
+    from rvegen.mesh.session import gmsh_session
+
+    box = np.array([[0.0, 0.0, 0.0], [3.0, 3.0, 3.0]])
+    packing = Packing.spheres(np.array([[1.5, 1.5, 1.5], [0.2, 0.9, 2.0]]), np.array([0.5, 0.6]),
+                              box=box)
+    packing.periodic[:] = True
+    prepared = prepare(packing, parse_mesh({"size": 0.3}))
+    with gmsh_session() as gmsh:
+        model = build_model(gmsh, prepared)
+        cut = min(model.face_surfaces["xmin"], key=lambda t: gmsh.model.occ.getMass(2, t))
+        assert particles_of(gmsh, model, 2, cut) == [1]
+        curves = [t for _, t in gmsh.model.getBoundary([(2, cut)], oriented=False)]
+        assert particles_of(gmsh, model, 1, curves[0]) == [1]
