@@ -405,7 +405,36 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "packed, certified as a packing, meshed, and the mesh certified independently "
              "(positive volumes, box volume, conformity, periodic node matching, phase volumes). "
              "`python pipelines/robustness.py --only SEED` reruns one.", "",
-             "## Now", "", *_table(rows), "", *_contacts_table(rows), ""]
+             "## Now", "", *_table(rows), "", *_contacts_table(rows), "",
+             "A *bad scene* is one whose packing fails its own certificate before meshing: "
+             "the study drew it, and the fault is the generator's, not the mesher's.", "",
+             "## The causes, and what fixed each", "",
+             "- **A face and its periodic image cut separately.** A body crossing a periodic "
+             "plane and its translated copy were each cut by the box; OpenCASCADE computed the "
+             "two cut curves independently, and for ellipsoids (B-splines) the faces differed "
+             "by up to 10 % in area, so they could not be paired. Now a body is fragmented once "
+             "with the periodic cells it reaches and each piece moved into the box: the two "
+             "faces are one face, moved (`rvegen/mesh/geometry.py`, `_periodic_pieces`).",
+             "- **Face surfaces missed.** Surfaces on the box faces were found by bounding box; "
+             "OpenCASCADE pads those by the tolerance of their edges (5e-6 and more where an "
+             "ellipsoid meets a face), so such faces got no periodic constraint and the "
+             "certificate found nodes without partner. Now: planar, the face's normal, centre "
+             "of mass in the plane; partners by centre of mass and area.",
+             "- **A cut through a sphere's pole.** A box plane 0.002 r from a sphere's pole "
+             "axis made gmsh's surface mesher fail on that piece, split its edges and retry, "
+             "which changed one periodic curve and not its partner (\"curve N has 11 vertices, "
+             "whereas correspondant M has 5\"). Each sphere's poles now point away from every "
+             "plane and contact that cuts it (`rvegen/mesh/poles.py`).",
+             "- **Curves closer than the element size.** Where a neck rim runs close to a face "
+             "circle, the straight 1-D meshes cross in the surface's parameter plane and gmsh "
+             "refines one of a periodic pair. The pair is given the larger node count on both "
+             "sides and the surfaces meshed again (`_generate_surfaces`).",
+             "- **Cylinders.** A truncated cone with equal radii was refused by OpenCASCADE's "
+             "cone; it is built as a cylinder.",
+             "- **Neck beds of a million elements.** Curvature sizing pulled the size down to "
+             "`min_size_ratio` on every neck rim and spread it from the boundary; spheres at "
+             "h <= r do not need it, so it is off for them (4 x fewer elements on a 19-sphere "
+             "neck bed, the same smallest SICN).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
