@@ -1,6 +1,6 @@
 """Where the parametric poles and seam of each round body go.
 
-OpenCASCADE parametrises a sphere (and so an ellipsoid, a dilated sphere) by
+OpenCASCADE parametrises a sphere by
 longitude and latitude: two singular poles and a seam meridian. When a box
 plane, a neck plane or a contact passes close to a pole, the cut curve runs
 through the singularity of the parameter plane; gmsh's surface mesher then
@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
-from rvegen.packing import ELLIPSOID, SPHERE
+from rvegen.packing import SPHERE
 from rvegen.shapes import bounding_radius
 
 __all__ = ["pole_frames"]
@@ -66,7 +66,8 @@ def _features(prepared: Prepared) -> tuple[list[list[tuple[NDArray, float]]], li
         other = neck.plane + neck.shift
         planes[neck.second].append((neck.axis, float(neck.axis @ other)))
     size = prepared.box[1] - prepared.box[0]
-    for i, j in prepared.contact_pairs:
+    pairs = prepared.contact_pairs if bodies.is_spheres else np.zeros((0, 2), np.int64)
+    for i, j in pairs:  # for other bodies these are candidates, not contacts
         delta = bodies.center[j] - bodies.center[i]
         delta -= np.where(bodies.periodic, size * np.round(delta / size), 0.0)
         share = reach[i] / (reach[i] + reach[j])  # the contact point of two spheres
@@ -95,28 +96,23 @@ def _frame(pole: NDArray, seam: NDArray) -> NDArray[np.float64]:
 def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
     """For each body, the rotation to apply to its parametrisation before it is placed.
 
-    For a sphere the body is turned as a whole; for an ellipsoid the unit sphere
-    is turned before it is stretched, which leaves the surface unchanged. Other
-    bodies get the identity.
+    Spheres only: an ellipsoid (a unit sphere stretched) keeps its poles on its
+    body z axis. Turned obliquely, or onto a long axis, before stretching, it
+    became B-splines that OpenCASCADE cut wrongly (a face 10 % smaller than its
+    periodic image) or that gmsh could not mesh at all (an oblate spheroid with
+    its poles on a long axis: "surface consists of no elements").
     """
     bodies = prepared.bodies
     frames = np.tile(np.eye(3), (bodies.n, 1, 1))
     planes, points = _features(prepared)
     for k in range(bodies.n):
-        if bodies.kind[k] not in (SPHERE, ELLIPSOID) or not (planes[k] or points[k]):
+        if bodies.kind[k] != SPHERE or not (planes[k] or points[k]):
             continue
         stretch = bodies.rotation[k] @ np.diag(bodies.dims[k])  # unit sphere -> body
         centre = bodies.center[k]
-        # an ellipsoid keeps its poles on a body axis: a sphere turned obliquely and
-        # then stretched becomes a B-spline that OpenCASCADE cuts wrongly (a face
-        # 10 % smaller on one side of the box than its periodic image)
-        candidates = _CANDIDATES if bodies.kind[k] == SPHERE else np.eye(3)
         scores = [_clearance(centre + np.array([1.0, -1.0])[:, None] * (stretch @ v), planes[k],
-                             points[k]) for v in candidates]
-        pole = candidates[int(np.argmax(scores))]
-        if bodies.kind[k] == ELLIPSOID:
-            frames[k] = np.roll(np.eye(3), 2 - int(np.argmax(pole)), axis=1)  # z -> pole
-            continue
+                             points[k]) for v in _CANDIDATES]
+        pole = _CANDIDATES[int(np.argmax(scores))]
         helper = np.eye(3)[int(np.argmin(np.abs(pole)))]
         first = np.cross(pole, helper)
         first /= np.linalg.norm(first)

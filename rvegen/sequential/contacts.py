@@ -137,12 +137,27 @@ def decide(p, pos, n, v):
     Returns ``(state, a, b)`` with ``a``, ``b`` the active supports (indices
     into ``pos``) and the descent direction written to ``v``.
     """
+    return decide_with(p, pos, n, v, -1)
+
+
+@nb.njit(cache=True)
+def decide_with(p, pos, n, v, need):
+    """:func:`decide` among the motions that keep support ``need`` (``-1``: any).
+
+    The first-order judgement cannot tell apart motions whose paths leave
+    with the same velocity but curve differently, such as the rolls over any
+    two of three supports whose normals are coplanar: the kernel asks again
+    with ``need`` set to the support the first choice would have run into.
+    Falling is then excluded, and so are rolls that do not keep ``need``.
+    """
     normals = _normals(p, pos, n)
     v[0], v[1], v[2] = 0.0, 0.0, -1.0
-    if _feasible(normals, n, v, -1, -1):
+    if need < 0 and _feasible(normals, n, v, -1, -1):
         return FALL, -1, -1
     apex, crest_a, crest_b = -1, -1, -1
     for a in range(n):
+        if need >= 0 and a != need:
+            continue
         nz = normals[a, 2]
         if nz < -_EPS_LAMBDA:
             continue
@@ -155,6 +170,8 @@ def decide(p, pos, n, v):
             apex = a
     for a in range(n):
         for b in range(a + 1, n):
+            if need >= 0 and a != need and b != need:
+                continue
             na, nb_ = normals[a], normals[b]
             t0 = na[1] * nb_[2] - na[2] * nb_[1]
             t1 = na[2] * nb_[0] - na[0] * nb_[2]

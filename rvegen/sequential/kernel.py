@@ -35,6 +35,7 @@ from rvegen.sequential.contacts import (
     ROLL2,
     STABLE,
     decide,
+    decide_with,
     det3,
     find_contacts,
     min_image,
@@ -44,6 +45,10 @@ from rvegen.sequential.grid import grid_insert, grid_layer, grid_query, grid_sca
 
 OK, FLOOR_REST, TOO_MANY_EVENTS, DEGENERATE = 0, 1, 2, 3
 _PSI_MIN = 1e-12
+#: a leg may run deeper into a sphere it starts on by this much of ``R^2`` (about 5e-13 R)
+_ENTRY_TOL = 1e-12
+#: other legs tried when the chosen one runs into a sphere it starts on
+_MAX_REROUTES = 12
 #: a further perturbation in the same drop turns by the golden angle
 _GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
 
@@ -158,28 +163,29 @@ def _release_height(p, a, b):
 @nb.njit(cache=True)
 def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a, skip_b, ids,
                     n_contacts):
-    """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2)``.
+    """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2, touching)``.
 
     ``R`` is the contact distance; ``limit`` the squared distance below which
     the stepped search declares a contact: ``R^2``, or for a sphere touching
     (or overlapping) at the start, its present squared distance, so that only
-    a deeper overlap counts.
+    a deeper overlap counts. ``touching`` is the index into ``ids`` of a sphere
+    touching at the start, ``-1`` for the others.
     """
     params, shape, head, nxt, ent, counters, stamp = grid
     lo = np.empty(3)
     hi = np.empty(3)
     arc_bounds(circle, phi0, s, psi_end, r, lo, hi)
     count = grid_query(lo, hi, params, shape, head, nxt, ent, counters, stamp, buf)
-    obstacles = np.empty((2 * count + 16, 5))
+    obstacles = np.empty((2 * count + 16, 6))
     n = 0
     for q in range(count):
         k = buf[q]
         if k == skip_a or k == skip_b:
             continue
-        touching = False
+        touching = -1
         for c in range(n_contacts):
             if ids[c] == k:
-                touching = True
+                touching = c
         contact = r + rad[k]
         limit = circle[9] + contact
         dz = cen[k, 2] - circle[2]
@@ -198,14 +204,15 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
                 if not near_circle(circle, dx, dy, dz, contact):
                     continue
                 if n == obstacles.shape[0]:
-                    grown = np.empty((2 * n, 5))
+                    grown = np.empty((2 * n, 6))
                     grown[:n] = obstacles
                     obstacles = grown
                 row = obstacles[n]
                 row[0], row[1], row[2] = circle[0] + dx, circle[1] + dy, cen[k, 2]
                 row[3] = contact * contact
                 row[4] = row[3]
-                if touching:
+                row[5] = touching
+                if touching >= 0:
                     now = (p[0] - row[0]) ** 2 + (p[1] - row[1]) ** 2 + (p[2] - row[2]) ** 2
                     row[4] = min(row[3], now) * (1.0 - 1e-12)
                 n += 1
@@ -230,6 +237,34 @@ def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
         if hit < psi:
             psi, floor = hit, False
     return psi, floor
+
+
+@nb.njit(cache=True)
+def _entered_contact(circle, phi0, s, psi, obstacles, n_obs):
+    """Index into ``ids`` of a sphere touching at the start that the leg ``[0, psi]`` runs into.
+
+    :func:`_exact_event` finds where the path enters a sphere, a root of the
+    contact equation past ``_PSI_MIN``; for a sphere the leg starts on, the
+    root is at ``psi = 0`` and is not seen, so a leg heading into it (or
+    leaving it tangentially and curving into it) would pass through it. Here
+    the squared distance minus ``R^2``, a sinusoid in the angle, is minimised
+    over the leg; it must not fall more than ``_ENTRY_TOL R^2`` below its
+    value at the start (or below zero). Returns ``-1`` when the leg is clear.
+    """
+    phi1 = phi0 + s * psi
+    for m in range(n_obs):
+        c = int(obstacles[m, 5])
+        if c < 0:
+            continue
+        A, B, C = obstacle_coefficients(circle, obstacles[m, :3])
+        C += obstacles[m, 3]
+        start = A * math.cos(phi0) + B * math.sin(phi0) - C
+        low = min(start, A * math.cos(phi1) + B * math.sin(phi1) - C)
+        if travel(math.atan2(B, A) + math.pi, phi0, s) <= psi:
+            low = -math.hypot(A, B) - C
+        if low < min(start, 0.0) - _ENTRY_TOL * obstacles[m, 3]:
+            return c
+    return -1
 
 
 @nb.njit(cache=True)
@@ -342,28 +377,49 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
         turn = az + _GOLDEN * counts[1]
         if state == APEX or state == CREST:
             counts[1] += 1
-        if state == ROLL1 or state == APEX:
-            phi0, s, psi_end = _arc_circle(p, pos[a], turn, circle)
-            n_stop = 0
-            skip_b = -1
-        elif state == ROLL2 or state == CREST:
-            phi0, s, psi_end = _ring_circle(p, pos[a], pos[b], v, turn, circle)
-            if psi_end < 0.0:
+        reroutes = 0
+        while True:
+            if state == ROLL1 or state == APEX:
+                phi0, s, psi_end = _arc_circle(p, pos[a], turn, circle)
+                n_stop = 0
+                skip_b = -1
+            elif state == ROLL2 or state == CREST:
+                phi0, s, psi_end = _ring_circle(p, pos[a], pos[b], v, turn, circle)
+                if psi_end < 0.0:
+                    return DEGENERATE
+                stops[0] = _release_height(p, pos[a], pos[b])
+                stops[1] = _release_height(p, pos[b], pos[a])
+                n_stop = 2
+                skip_b = ids[b]
+            else:
                 return DEGENERATE
-            stops[0] = _release_height(p, pos[a], pos[b])
-            stops[1] = _release_height(p, pos[b], pos[a])
-            n_stop = 2
-            skip_b = ids[b]
-        else:
-            return DEGENERATE
-        obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf,
-                                           ids[a], skip_b, ids, n_contacts)
-        if step > 0.0:
-            psi, floor = _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
-                                        stops[:n_stop], step)
-        else:
+            obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid,
+                                               buf, ids[a], skip_b, ids, n_contacts)
+            if step > 0.0:
+                psi, floor = _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
+                                            stops[:n_stop], step)
+                break
             psi, floor = _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
                                       stops[:n_stop])
+            blocker = _entered_contact(circle, phi0, s, psi, obstacles, n_obs)
+            if blocker < 0:
+                break
+            # The leg would run into a sphere it starts on: take another one.
+            reroutes += 1
+            if reroutes > _MAX_REROUTES:
+                return DEGENERATE
+            if state == APEX:
+                turn += _GOLDEN  # another perturbation direction
+            elif state == CREST:
+                turn += math.pi  # the other way along the crest
+            else:  # the same first-order velocity, another path: keep the blocker
+                state, a, b = decide_with(p, pos, n_contacts, v, blocker)
+                if state == STABLE:
+                    out[:] = p
+                    return OK
+                turn = az + _GOLDEN * counts[1]
+                if state == APEX or state == CREST:
+                    counts[1] += 1
         circle_point(circle, phi0 + s * psi, p)
         if floor:
             p[2] = r
