@@ -8,6 +8,15 @@ three (or the floor). Each leg is a free fall or a circular arc
 contact, the floor, the point where a support must be let go) is found in
 closed form; in step mode the arc is walked in increments of ``step`` radians
 and a contact is declared at the first increment that overlaps (Eqs. 4-9).
+
+A leg starts touching its supports and often other spheres; the closed-form
+search cannot see a contact at the start of a leg, so in exact mode every leg
+is checked against the spheres it starts on (:func:`_entered_contact`). One that
+would run into such a sphere is replaced: off an apex by the next seeded
+perturbation direction, on a crest by the other way, and a roll whose path
+leaves with the right velocity but curves into a sphere (three supports with
+coplanar normals) by one that keeps that sphere
+(:func:`rvegen.sequential.contacts.decide_with`).
 """
 
 from __future__ import annotations

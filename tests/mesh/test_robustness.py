@@ -92,3 +92,20 @@ def test_a_failure_names_the_particles_of_the_entity() -> None:
         assert particles_of(gmsh, model, 2, cut) == [1]
         curves = [t for _, t in gmsh.model.getBoundary([(2, cut)], oriented=False)]
         assert particles_of(gmsh, model, 1, curves[0]) == [1]
+
+
+def test_sphere_poles_turn_away_from_a_plane_through_the_centre() -> None:
+    """A periodic plane 0.002 r from a sphere's centre: its poles go far from the plane."""
+    from rvegen.mesh.effects import prepare
+    from rvegen.mesh.poles import pole_frames
+
+    box = np.array([[0.0, 0.0, 0.0], [4.0, 4.0, 4.0]])
+    packing = Packing.spheres(np.array([[0.002, 2.0, 2.0]]), np.array([1.0]), box=box)
+    packing.periodic[:] = True
+    prepared = prepare(packing, parse_mesh({"size": 0.5, "face_tolerance": 0.0}))
+    (frame,) = pole_frames(prepared)
+    centre = prepared.bodies.center[0]
+    poles = centre + np.array([1.0, -1.0])[:, None] * frame[:, 2]
+    plane = prepared.box[0, 0]
+    assert np.min(np.abs(poles[:, 0] - plane)) > 0.9  # along x: a pole sits off each side
+    assert np.allclose(frame.T @ frame, np.eye(3)) and np.linalg.det(frame) > 0
