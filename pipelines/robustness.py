@@ -302,7 +302,7 @@ def _changes(effects: dict[str, Any]) -> str:
     """What the mesher changed in the geometry, in a few words."""
     words = []
     for key, label in (("shrunk_for_faces", "shrunk"), ("necks_resized_for_faces", "necks resized"),
-                       ("flattened_pairs", "pairs flattened")):
+                       ("windows_tried", "periodic windows retried")):
         if effects.get(key):
             words.append(f"{len(effects[key])} {label}")
     return ", ".join(words)

@@ -131,17 +131,28 @@ def _extents(bodies: Packing, axis: int) -> tuple[NDArray, NDArray]:
     return c - support(bodies, -e), c + support(bodies, e)
 
 
-def _best_offset(lo, hi, scale, plane0, length, span, tolerance) -> float:
-    """Offset in ``[0, span)`` of a periodic plane that leaves fewest tangent bodies."""
-    best, best_key = 0.0, None
+def _best_offset(lo, hi, scale, plane0, length, span, tolerance, rank: int = 0) -> float:
+    """Offset in ``[0, span)`` of a periodic plane that leaves fewest tangent bodies.
+
+    ``rank`` 1, 2, ... gives the next best offsets (a retry after the mesher
+    failed with the best one), each at least a twelfth of ``span`` from those
+    ranked before it.
+    """
+    ranked = []
     for offset in span * np.arange(_OFFSETS) / _OFFSETS:
         ratio = _clearance(lo, hi, plane0 + offset, length) / scale
         key = (int(np.sum(ratio < tolerance)), -float(ratio.min(initial=np.inf)))
-        if best_key is None or key < best_key:
-            best, best_key = float(offset), key
-        if key[0] == 0 and offset == 0.0:
+        ranked.append((key, float(offset)))
+        if rank == 0 and key[0] == 0 and offset == 0.0:
+            return 0.0
+    ranked.sort()
+    chosen: list[float] = []
+    for _, offset in ranked:
+        if all(abs(offset - c) >= span / 12.0 for c in chosen):
+            chosen.append(offset)
+        if len(chosen) > rank:
             break
-    return best
+    return chosen[min(rank, len(chosen) - 1)]
 
 
 def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
@@ -154,7 +165,7 @@ def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
 
 
 def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
-               necks: list[Neck]) -> NDArray:
+               necks: list[Neck], rank: int = 0) -> NDArray:
     """Offset periodic windows and move the floor and top planes away from tangencies."""
     box = box.copy()
     scale = inradius(bodies)
@@ -168,7 +179,7 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
         if bodies.periodic[axis]:
             rim_lo, rim_hi = _rim_extents(necks, axis)
             offset = _best_offset(np.r_[lo, rim_lo], np.r_[hi, rim_hi], np.r_[scale, neck_scale],
-                                  box[0, axis], length, r_min, tol)
+                                  box[0, axis], length, r_min, tol, rank)
             box[:, axis] += offset
             moved["xyz"[axis] + "_window_offset"] = offset
             continue
@@ -260,8 +271,11 @@ def _resize_tangent_necks(necks: list[Neck], box: NDArray, periodic: NDArray, sp
     return out
 
 
-def prepare(packing: Packing, spec: MeshSpec) -> Prepared:
+def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     """Apply the scene's contact effect and move the box cuts away from tangencies.
+
+    ``attempt`` > 0 takes the next best periodic windows (a retry when gmsh
+    failed on the periodic faces of the best one).
 
     Returns a :class:`Prepared` whose ``report`` says what changed: the
     effect, the contacts it treated, the moved cuts, shrunk particles and the
@@ -279,7 +293,7 @@ def prepare(packing: Packing, spec: MeshSpec) -> Prepared:
     elif spec.contacts == "neck":
         necks = _necks(bodies, spec.neck_radius)
     report["n_contacts"] = int(len(pairs))
-    box = _move_cuts(bodies, packing.box, spec, report, necks)
+    box = _move_cuts(bodies, packing.box, spec, report, necks, attempt)
     necks = _resize_tangent_necks(necks, box, bodies.periodic, spec, report)
     floor_discs: list[int] = []
     if spec.contacts == "neck":

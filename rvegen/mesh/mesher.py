@@ -95,23 +95,36 @@ def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = Non
         effect that would cure it.
     """
     names = list(names if names is not None else packing.population_names)
-    timings: dict[str, float] = {}
-    started = time.perf_counter()
-    prepared = prepare(packing, spec)
-    r_min = float(inradius(prepared.bodies).min(initial=1.0))
-    size = spec.element_size(r_min)
-    timings["effects"] = time.perf_counter() - started
-    try:
-        with gmsh_session(spec.threads, verbose) as gmsh:
-            result = _mesh_in_session(gmsh, prepared, spec, size, r_min, names, timings,
-                                      progress or (lambda stage: None))
-    except StageError:
-        raise
-    except Exception as exc:
-        raise StageError(f"gmsh failed: {exc}{_contacts_hint(prepared)}") from exc
+    earlier: list[str] = []
+    attempts = _WINDOW_ATTEMPTS if np.any(packing.periodic) else 1
+    for attempt in range(attempts):
+        timings: dict[str, float] = {}
+        started = time.perf_counter()
+        prepared = prepare(packing, spec, attempt)
+        r_min = float(inradius(prepared.bodies).min(initial=1.0))
+        size = spec.element_size(r_min)
+        timings["effects"] = time.perf_counter() - started
+        try:
+            with gmsh_session(spec.threads, verbose) as gmsh:
+                result = _mesh_in_session(gmsh, prepared, spec, size, r_min, names, timings,
+                                          progress or (lambda stage: None))
+            break
+        except StageError:
+            raise
+        except Exception as exc:
+            if attempt + 1 < attempts and _PERIODIC_FAILURE.search(str(exc)):
+                earlier.append(str(exc))
+                continue
+            raise StageError(f"gmsh failed: {exc}{_contacts_hint(prepared)}") from exc
+    result.report["effects"]["windows_tried"] = earlier
     result.report["timings"] = timings
     result.report["warnings"] = _warnings(prepared, spec, result.report)
     return result
+
+
+#: periodic windows tried before giving up, and the gmsh failures that move the window
+_WINDOW_ATTEMPTS = 3
+_PERIODIC_FAILURE = re.compile(r"[Pp]eriodic|correspondant|counterpart|HXT 3D mesh failed")
 
 
 def _warnings(prepared: Prepared, spec: MeshSpec, report: dict[str, Any]) -> list[str]:
