@@ -433,8 +433,16 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "cone; it is built as a cylinder.",
              "- **Neck beds of a million elements.** Curvature sizing pulled the size down to "
              "`min_size_ratio` on every neck rim and spread it from the boundary; spheres at "
-             "h <= r do not need it, so it is off for them (4 x fewer elements on a 19-sphere "
-             "neck bed, the same smallest SICN).", ""]
+             "h <= r do not need it, so it is off on neck beds (4 x fewer elements on a "
+             "19-sphere neck bed, the same smallest SICN).",
+             "- **Order 2 inverted at periodic faces.** Putting periodic copies back on their "
+             "masters re-curved edges just straightened to keep elements valid; a straightened "
+             "copy now takes its master along. The certificate also checks det J at corners "
+             "and edge midpoints, where it had passed an element gmsh called inverted.",
+             "- **A face curve matched to the wrong partner** (\"Can't find periodic counterpart "
+             "of mesh edge\", bimodal 5:1 beds): gmsh's own curve matching, which the API "
+             "cannot override. The mesher retries with the next best periodic window "
+             "(`windows_tried` in mesh.json).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"

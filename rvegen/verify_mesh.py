@@ -3,7 +3,8 @@
 Checks, each separate from the mesher's own bookkeeping:
 
 - ``positive_volumes``: no inverted or zero-volume tetrahedron (signed volume
-  of the corner tetrahedron, also for quadratic elements);
+  of the corner tetrahedron; for quadratic elements also ``det J > 0`` at the
+  corners, the edge midpoints and the five points of a degree-3 rule);
 - ``box_volume``: the elements fill the box exactly (flat faces, so to
   rounding), which rules out holes and overlaps;
 - ``conformity``: every element face is shared by exactly two elements, or
@@ -36,15 +37,22 @@ _TETRA = ("tetra", "tetra10")
 _RULE_POINTS = np.array([[0.25, 0.25, 0.25, 0.25]] + [
     [0.5 if i == k else 1.0 / 6.0 for i in range(4)] for k in range(4)])
 _RULE_WEIGHTS = np.array([-4.0 / 5.0] + [9.0 / 20.0] * 4) / 6.0
+#: where the sign of det J is checked: the rule's points, the corners and the edge midpoints
+#: (det J of a quadratic tetrahedron is a cubic; an element inverted at a corner, where
+#: curving does most harm, can keep det J > 0 at every interior rule point)
+_SIGN_POINTS = np.concatenate([_RULE_POINTS, np.eye(4), np.array(
+    [[0.5 if i in (a, b) else 0.0 for i in range(4)]
+     for a, b in ((0, 1), (1, 2), (0, 2), (0, 3), (1, 3), (2, 3))])])
 #: VTK/meshio tetra10 edge nodes 4..9 join these vertices
 _EDGES = [(0, 1), (1, 2), (0, 2), (0, 3), (1, 3), (2, 3)]
 
 
-def _quadratic_jacobians(points: NDArray, cells: NDArray) -> NDArray:
-    """``det J`` of quadratic tetrahedra at the five points of the degree-3 rule."""
-    out = np.empty((len(cells), len(_RULE_POINTS)))
+def _quadratic_jacobians(points: NDArray, cells: NDArray, at: NDArray = _RULE_POINTS) -> NDArray:
+    """``det J`` of quadratic tetrahedra at barycentric points ``at`` (default: the
+    five points of the degree-3 rule)."""
+    out = np.empty((len(cells), len(at)))
     grad_l = np.array([[-1.0, -1.0, -1.0], [1, 0, 0], [0, 1, 0], [0, 0, 1]])  # dL_k / dxi
-    for q, lam in enumerate(_RULE_POINTS):
+    for q, lam in enumerate(at):
         dn = np.zeros((10, 3))
         for i in range(4):
             dn[i] = (4.0 * lam[i] - 1.0) * grad_l[i]
@@ -60,8 +68,8 @@ def element_volumes(points: NDArray, cells: NDArray) -> tuple[NDArray, NDArray]:
     if cells.shape[1] == 4:
         volumes = tetra_volumes(points, cells)
         return volumes, 6.0 * volumes
-    jacobians = _quadratic_jacobians(points, cells)
-    return jacobians @ _RULE_WEIGHTS, jacobians.min(axis=1)
+    jacobians = _quadratic_jacobians(points, cells, _SIGN_POINTS)
+    return jacobians[:, :len(_RULE_WEIGHTS)] @ _RULE_WEIGHTS, jacobians.min(axis=1)
 
 
 def _phase_from_sets(mesh: Any, names: list[str]) -> None:

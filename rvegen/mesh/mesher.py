@@ -179,11 +179,11 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
     set_periodic(gmsh, model, prepared.box)
     _options(gmsh, spec, size, r_min)
-    if prepared.bodies.is_spheres and size <= r_min * (1.0 + 1e-9):
-        # at a size up to the smallest radius, curvature never binds on a sphere;
-        # it would only pull the size down on neck rims and on small circles where a box
-        # face grazes a sphere, and spread that from the boundary (4 x the elements of a
-        # neck bed for the same quality)
+    if prepared.necks and size <= r_min * (1.0 + 1e-9):
+        # at a size up to the smallest radius, curvature never binds on a sphere; on a
+        # neck bed it only pulls the size down on every neck rim and spreads that from
+        # the boundary (4 x the elements for the same quality). Elsewhere it stays: it
+        # resolves the small circles where a box face grazes a sphere (order 2 needs them)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
     if spec.contact_refinement < 1.0:
         finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
@@ -296,17 +296,23 @@ def _order(gmsh: Any, spec: MeshSpec) -> None:
         # curving edges onto the geometry can invert elements next to curved faces:
         # gmsh's elastic analogy untangles most; any left fall back to straight edges
         gmsh.model.mesh.optimize("HighOrderElastic")
-        for _ in range(3):
-            if not _straighten_invalid(gmsh):
-                break
         _enforce_periodic_nodes(gmsh)
+        straight: set[int] = set()
+        for _ in range(6):
+            moved = _straighten_invalid(gmsh)
+            if not moved:
+                break
+            straight |= moved
+            # a straightened node on a periodic face takes its partner along, so that
+            # putting copies back on their masters cannot curve it again
+            _enforce_periodic_nodes(gmsh, straight)
 
 
-def _straighten_invalid(gmsh: Any) -> int:
+def _straighten_invalid(gmsh: Any) -> set[int]:
     """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian to the
-    midpoints of their edges; returns how many elements were straightened."""
+    midpoints of their edges; returns the nodes moved."""
     types, tags, nodes = gmsh.model.mesh.getElements(3)
-    count = 0
+    moved: set[int] = set()
     for etype, etags, enodes in zip(types, tags, nodes):
         if etype != 11:
             continue
@@ -323,17 +329,20 @@ def _straighten_invalid(gmsh: Any) -> int:
             for node, (a, b) in zip(row[4:], ((0, 1), (1, 2), (2, 0), (3, 0), (3, 2), (3, 1))):
                 mid = 0.5 * (xyz[index[int(row[a])]] + xyz[index[int(row[b])]])
                 gmsh.model.mesh.setNode(int(node), mid.tolist(), [])
-        count += int(bad.size)
-    return count
+                moved.add(int(node))
+    return moved
 
 
-def _enforce_periodic_nodes(gmsh: Any) -> None:
+def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None) -> None:
     """Put every periodic copy exactly at its master's position plus the translation.
 
     The high-order optimiser moves curved-edge nodes on the periodic faces
     independently; this restores the correspondence (a few hundredths of the
-    element size at most) after it.
+    element size at most) after it. A copy in ``straight`` (an edge node put
+    back on its straight edge) moves its master instead: the master's corners
+    are the copy's, translated, so the master edge becomes straight too.
     """
+    straight = straight or set()
     tags, coords, _ = gmsh.model.mesh.getNodes()
     position = dict(zip(np.asarray(tags).tolist(), np.asarray(coords).reshape(-1, 3)))
     for _ in range(2):  # corner nodes are copies of copies
@@ -345,6 +354,12 @@ def _enforce_periodic_nodes(gmsh: Any) -> None:
                     continue
                 shift = np.array([affine[3], affine[7], affine[11]])
                 for slave, source in zip(slaves, masters):
+                    if int(slave) in straight and int(source) not in straight:
+                        back = position[int(slave)] - shift
+                        position[int(source)] = back
+                        gmsh.model.mesh.setNode(int(source), back.tolist(), [])
+                        straight.add(int(source))
+                        continue
                     target = position[int(source)] + shift
                     if not np.array_equal(target, position[int(slave)]):
                         position[int(slave)] = target

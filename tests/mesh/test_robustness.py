@@ -21,7 +21,7 @@ from rvegen.mesh.spec import parse_mesh  # noqa: E402
 from rvegen.packing import TRUNCATED_CONE, Packing  # noqa: E402
 from rvegen.verify_mesh import certify_mesh  # noqa: E402
 
-#: seed -> what failed in 0.3
+#: seed -> what failed in 0.3 (the fixed failure classes)
 FIXED = {
     4: "lognormal bed: a box plane passed 0.002 r from a sphere's pole axis; gmsh split one "
        "periodic curve but not its partner",
@@ -32,14 +32,46 @@ FIXED = {
     15: "ellipsoids: a face and its periodic image cut separately differed by 0.4 % in area",
     16: "spheroids, one tangent to a face within 1e-6: an image face 10 % smaller",
     32: "ellipsoids, periodic in x and y: a cut face with no periodic partner",
+    153: "spheroids whose poles turned onto a long axis: a surface gmsh could not mesh",
+}
+#: seed -> the category it covers (scenes that passed in 0.3 too, so no regression)
+COVER = {
+    0: "monosize bed, contacts none, h = r/3", 2: "monosize bed with gaps, order 2",
+    5: "monosize bed, h = r", 8: "bimodal 2:1 bed", 12: "mixture periodic in x and y",
+    14: "ellipsoids periodic in x and y", 17: "ellipsoids, 8 bodies", 18: "optimised, gap",
+    22: "monosize bed of 9 diameters with gaps", 150: "truncated cones, periodic xyz",
+    151: "spheres, one tangent to a face", 152: "ellipsoids periodic xyz",
+    155: "spheres periodic xyz", 156: "mixture", 158: "optimised, gap", 159: "optimised, gap",
+    160: "lognormal bed with gaps", 161: "lognormal bed with gaps",
+    168: "monosize bed of 12 diameters",
 }
 
 
-@pytest.mark.parametrize("seed", sorted(FIXED))
+@pytest.mark.parametrize("seed", sorted(FIXED) + sorted(COVER))
 def test_study_scene_meshes_and_certifies(seed: int) -> None:
     row = robustness.run_one(seed)
-    assert row["status"] == "ok", f"{FIXED[seed]}: {row.get('cause')}"
+    assert row["status"] == "ok", f"{FIXED.get(seed) or COVER[seed]}: {row.get('cause')}"
     assert row["elements"] > 0 and row["sicn_min"] > 0.0
+
+
+def test_a_neck_bed_meshes_and_certifies() -> None:
+    """Necks between and under the grains of a small monosize bed."""
+    from rvegen.pipeline import pack
+    from rvegen.scene import parse_scene
+
+    raw = {"container": {"size": [6.0, 6.0, 4.0], "periodic": [True, True, False]},
+           "population": [{"name": "grains", "radius": 1.0}],
+           "packing": {"method": "drop", "seed": 3}}
+    packing = pack(parse_scene(raw)).packing
+    result = mesh_packing(packing, parse_mesh({"relative_size": 0.5, "contacts": "neck",
+                                               "formats": ["vtu"]}))
+    report = result.report
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures
+    assert report["effects"]["n_necks"] > 20
+    assert report["n_elements"] < 120_000  # no curvature sizing pulled down on the rims
 
 
 def test_scenes_are_reproducible_from_their_seed() -> None:
