@@ -109,7 +109,9 @@ def test_never_worse_than_the_best_start_and_history_is_monotone():
     assert best.volume <= min(certified_starts)
     for k in {h["start"] for h in result.history}:
         rounds = [h["volume"] for h in result.history if h["start"] == k and h["phase"] == "round"]
-        assert all(b <= a for a, b in zip(rounds, rounds[1:]))
+        # the history stores l*w*h recomputed from the edges; an accepted round equal to
+        # the one before can differ from it in the last bit (1.5e-16 relative seen)
+        assert all(b <= a * (1.0 + 1e-12) for a, b in zip(rounds, rounds[1:]))
 
 
 def test_gap_is_kept_between_bodies_and_to_the_box():
