@@ -80,7 +80,13 @@ def write(rows: list[dict]) -> None:
         lines.append(f"| {r['bed']} ({r['particles']}) | {r['contacts']} | {r['remedy']} | "
                      f"{r['elements']:,} | {r['seconds']:.1f} | {r['sicn_min']:.3f} | "
                      f"{r['sicn_p1']:.3f} | {r['below_01']} | {r['shrunk']} |")
-    lines += ["", "<!-- /contact-quality -->"]
+    lines += ["", "Reading: refinement fields at the contacts multiply the elements by 10 to 30 "
+              "and do not lift the worst element, which is not in the gaps: it is where a box "
+              "plane grazes a sphere, in the sphere-floor lens and at the floor discs of necks. "
+              "A wider face tolerance and Netgen's optimiser each lift some beds above 0.1, "
+              "neither all; the tolerance shrinks bodies to do it. Seconds compare within "
+              "the table only (this run shared the machine with other jobs).", "",
+              "<!-- /contact-quality -->"]
     page = DOCS / "meshing_benchmarks.md"
     text = page.read_text()
     if "<!-- contact-quality -->" in text:
