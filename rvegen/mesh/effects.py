@@ -313,8 +313,8 @@ def analytic_phase_volumes(prepared: Prepared) -> dict[str, float] | None:
     """Exact volume of each phase inside the box, from formulas (spheres only).
 
     Each sphere counts in the slab between the box's z planes (spheres cut by
-    the floor or top plane in part; x and y are periodic or the spheres lie
-    inside); a neck removes from each sphere the cap beyond its radical plane.
+    the floor or top plane in part; x and y are periodic), or whole when z is
+    periodic too; a neck removes from each sphere the cap beyond its radical plane.
     Independent of the CAD model, so the two can check each other.
     """
     from rvegen.analysis import sphere_volume_in_slab
@@ -323,7 +323,11 @@ def analytic_phase_volumes(prepared: Prepared) -> dict[str, float] | None:
     if not bodies.is_spheres or not np.all(bodies.periodic[:2]):
         return None
     r = bodies.radius
-    volume = sphere_volume_in_slab(bodies.center[:, 2], r, prepared.box[0, 2], prepared.box[1, 2])
+    if bodies.periodic[2]:  # what leaves through one z face comes back through the other
+        volume = 4.0 / 3.0 * np.pi * r**3
+    else:
+        volume = sphere_volume_in_slab(bodies.center[:, 2], r, prepared.box[0, 2],
+                                       prepared.box[1, 2])
     for neck in prepared.necks:
         for k, point in ((neck.first, neck.plane), (neck.second, neck.plane + neck.shift)):
             distance = float(np.linalg.norm(point - bodies.center[k]))

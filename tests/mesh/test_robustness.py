@@ -141,3 +141,16 @@ def test_sphere_poles_turn_away_from_a_plane_through_the_centre() -> None:
     plane = prepared.box[0, 0]
     assert np.min(np.abs(poles[:, 0] - plane)) > 0.9  # along x: a pole sits off each side
     assert np.allclose(frame.T @ frame, np.eye(3)) and np.linalg.det(frame) > 0
+
+
+def test_volume_fraction_after_effects_counts_spheres_across_periodic_z() -> None:
+    """A body-centred cubic array, periodic in x, y and z: fraction 2 (4/3 pi r^3) / a^3."""
+    a, r = 2.0, 0.6
+    centres = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]]) * a / 2.0 + 0.3
+    packing = Packing.spheres(centres, np.full(2, r), box=np.array([[0.0] * 3, [a] * 3]))
+    packing.periodic[:] = True
+    result = mesh_packing(packing, parse_mesh({"size": 0.3, "formats": ["vtu"]}))
+    fractions = result.report["volume_fraction"]
+    exact = 2 * 4.0 / 3.0 * np.pi * r**3 / a**3
+    assert fractions["after_effects"] == pytest.approx(exact, rel=1e-9)
+    assert fractions["cad"] == pytest.approx(exact, rel=1e-5)
