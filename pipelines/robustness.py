@@ -405,7 +405,8 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "packed, certified as a packing, meshed, and the mesh certified independently "
              "(positive volumes, box volume, conformity, periodic node matching, phase volumes). "
              "`python pipelines/robustness.py --only SEED` reruns one.", "",
-             "## Now", "", *_table(rows), "", *_contacts_table(rows), "",
+             "## Now", "", f"{len(rows)} scenes ran (seeds {_ranges(rows)}).", "",
+             *_table(rows), "", *_contacts_table(rows), "",
              "A *bad scene* is one whose packing fails its own certificate before meshing: "
              "the study drew it, and the fault is the generator's, not the mesher's.", "",
              "## The causes, and what fixed each", "",
@@ -456,8 +457,12 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
         lines += [f"| {r['seed']} | {r['label']} | {r['changes']} |" for r in changed[:40]]
         lines.append("")
     if before:
-        lines += ["## Before (rvegen 0.3, the same scenes)", "", *_table(before), "",
-                  *_contacts_table(before), "", "Causes of failure then:", ""]
+        seeds = {r["seed"] for r in before}
+        same = [r for r in rows if r["seed"] in seeds]
+        lines += [f"## Before and after on the same {len(before)} scenes",
+                  "", f"rvegen 0.3 on seeds {min(seeds)}-{max(seeds)} (those that finished):", "",
+                  *_table(before), "", "Now, the same seeds:", "", *_table(same), "",
+                  "Causes of failure in 0.3:", ""]
         causes: dict[str, int] = {}
         for r in before:
             if r["status"] != "ok":
@@ -466,6 +471,18 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
         lines += [f"- {count} × {cause}" for cause, count in sorted(causes.items(), key=lambda kv: -kv[1])]
         lines.append("")
     (DOCS / "robustness.md").write_text("\n".join(lines) + "\n")
+
+
+def _ranges(rows: list[dict[str, Any]]) -> str:
+    """The seeds of the rows as ranges: 0-41, 150-190."""
+    seeds = sorted(r["seed"] for r in rows)
+    spans: list[list[int]] = []
+    for seed in seeds:
+        if spans and seed == spans[-1][1] + 1:
+            spans[-1][1] = seed
+        else:
+            spans.append([seed, seed])
+    return ", ".join(f"{a}-{b}" if a != b else str(a) for a, b in spans)
 
 
 def _cause_class(cause: str) -> str:
