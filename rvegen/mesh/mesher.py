@@ -74,13 +74,17 @@ def scaled_jacobian(extracted: Extracted) -> dict[str, float]:
             "median": float(np.median(values)), "below_0.1": int(np.sum(values < 0.1))}
 
 
+def _pair_list(pairs: np.ndarray, shown: int = 8) -> str:
+    """The first ``shown`` pairs as ``i-j, k-l``."""
+    return ", ".join(f"{i}-{j}" for i, j in pairs[:shown])
+
+
 def _contacts_hint(prepared: Prepared) -> str:
     pairs = prepared.contact_pairs
     if not len(pairs) or prepared.report.get("contacts"):
         return ""
-    shown = ", ".join(f"{i}-{j}" for i, j in pairs[:8])
-    return (f"; {len(pairs)} particle pair(s) touch or nearly touch (first: {shown}): "
-            "set mesh.contacts = \"gap\" or \"neck\"")
+    return (f"; {len(pairs)} particle pair(s) touch or nearly touch "
+            f"(first: {_pair_list(pairs)}): set mesh.contacts = \"gap\" or \"neck\"")
 
 
 def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = None,
@@ -132,10 +136,10 @@ def _warnings(prepared: Prepared, spec: MeshSpec, report: dict[str, Any]) -> lis
     pairs = prepared.contact_pairs
     if spec.contacts is not None or not len(pairs) or not prepared.bodies.is_spheres:
         return []
-    shown = ", ".join(f"{i}-{j}" for i, j in pairs[:8]) + (", ..." if len(pairs) > 8 else "")
     worst = report["quality"]["minSICN"]["min"]
     return [f"{len(pairs)} particle pair(s) touch (within contact_tolerance "
-            f"{spec.contact_tolerance:g} of the smaller radius): {shown}; point contacts are "
+            f"{spec.contact_tolerance:g} of the smaller radius): {_pair_list(pairs)}"
+            f"{', ...' if len(pairs) > 8 else ''}; point contacts are "
             f"meshed as they are, with flat elements there (SICN min {worst:.3f}); set "
             "mesh.contacts = \"gap\" or \"neck\" to model them"]
 

@@ -154,3 +154,25 @@ def test_volume_fraction_after_effects_counts_spheres_across_periodic_z() -> Non
     exact = 2 * 4.0 / 3.0 * np.pi * r**3 / a**3
     assert fractions["after_effects"] == pytest.approx(exact, rel=1e-9)
     assert fractions["cad"] == pytest.approx(exact, rel=1e-5)
+
+
+def test_contact_refinement_fields_refine_at_an_opened_gap_and_certify() -> None:
+    """contact_refinement < 1 puts gmsh size fields at the gap between two spheres."""
+    box = np.array([[0.0, 0.0, 0.0], [4.0, 3.0, 3.0]])
+    packing = Packing.spheres(np.array([[1.0, 1.5, 1.5], [2.6, 1.5, 1.5]]), np.array([0.8, 0.8]),
+                              box=box)
+    plain = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": "gap", "formats": ["vtu"]}))
+    refined = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": "gap",
+                                                "contact_refinement": 0.5, "formats": ["vtu"]}))
+    report = refined.report
+    certificate = certify_mesh(refined.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures
+    assert report["n_elements"] > 2 * plain.report["n_elements"]
+    # the finest elements sit at the gap's midpoint (x = 1.8), not elsewhere
+    points, cells = refined.extracted.points, refined.extracted.volume_cells[:, :4]
+    edge = np.linalg.norm(points[cells[:, 0]] - points[cells[:, 1]], axis=1)
+    centre = points[cells].mean(axis=1)
+    near = np.linalg.norm(centre - [1.8, 1.5, 1.5], axis=1) < 0.1
+    assert np.median(edge[near]) < 0.5 * np.median(edge[~near])
