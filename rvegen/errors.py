@@ -6,7 +6,7 @@ so that the command line can print it verbatim and exit with status 2.
 
 from __future__ import annotations
 
-__all__ = ["RvegenError", "SceneError", "InputError", "StageError"]
+__all__ = ["RvegenError", "SceneError", "InputError", "StageError", "Terminated"]
 
 
 class RvegenError(Exception):
@@ -42,3 +42,11 @@ class InputError(RvegenError, ValueError):
 
 class StageError(RvegenError, RuntimeError):
     """A pipeline stage failed on valid input."""
+
+
+class Terminated(KeyboardInterrupt):
+    """The process was asked to stop by SIGTERM.
+
+    A :class:`KeyboardInterrupt`, so that every stage stops on it as on Ctrl-C
+    (an optimisation keeps its best packing); the command line exits 143.
+    """

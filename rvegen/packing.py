@@ -24,6 +24,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -200,7 +201,20 @@ def load_packing(path: str | os.PathLike) -> Packing:
         for key in _REQUIRED:
             if key not in data.files:
                 raise InputError(f"packing file '{path}': missing key '{key}'")
-        arrays = {key: data[key] for key in data.files}
+        arrays = {}
+        for key in data.files:
+            try:
+                arrays[key] = data[key]
+            except Exception as exc:  # object arrays (pickles), corrupt members
+                raise InputError(f"packing file '{path}': key '{key}' is not a plain numeric "
+                                 f"array ({exc})") from exc
+    for key in _REQUIRED:
+        kind = arrays[key].dtype.kind
+        want = {"periodic": "b", "kind": "iu", "phase": "iu"}.get(key, "fiu")
+        if kind not in want:
+            expected = {"b": "booleans", "iu": "integers"}.get(want, "numbers")
+            raise InputError(f"packing key '{key}': expected {expected}, got an array of "
+                             f"dtype {arrays[key].dtype}")
     n = arrays["center"].shape[0] if arrays["center"].ndim == 2 else -1
     _check_shape("box", arrays["box"], (2, 3))
     _check_shape("periodic", arrays["periodic"], (3,))
@@ -212,13 +226,42 @@ def load_packing(path: str | os.PathLike) -> Packing:
     for key in ("box", "center", "rotation", "dims"):
         if not np.all(np.isfinite(arrays[key])):
             raise InputError(f"packing key '{key}': expected finite numbers, found NaN or inf")
+    if not np.all(arrays["box"][1] > arrays["box"][0]):
+        raise InputError("packing key 'box': expected the lower corner then the upper corner, "
+                         f"with positive edges; got {arrays['box'].tolist()}")
     if not np.all(np.isin(arrays["kind"], (SPHERE, ELLIPSOID, TRUNCATED_CONE))):
         raise InputError("packing key 'kind': expected 0 (sphere), 1 (ellipsoid) or 2 (cone)")
-    if np.any(arrays["dims"] <= 0) and n > 0:
-        raise InputError("packing key 'dims': expected positive dimensions")
-    names: list[str] = []
+    if n > 0:
+        dims, kinds = arrays["dims"], arrays["kind"]
+        cone = kinds == TRUNCATED_CONE
+        bad = np.any(dims <= 0, axis=1) & ~cone
+        bad |= cone & ((dims[:, 2] <= 0) | (np.minimum(dims[:, 0], dims[:, 1]) < 0)
+                       | (np.maximum(dims[:, 0], dims[:, 1]) <= 0))
+        if np.any(bad):
+            raise InputError("packing key 'dims': expected positive dimensions (a cone's "
+                             f"smaller base may be 0); particle {int(np.argmax(bad))} has "
+                             f"{dims[int(np.argmax(bad))].tolist()}")
+        rotations = arrays["rotation"]
+        error = np.abs(np.einsum("nij,nkj->nik", rotations, rotations) - np.eye(3)).max(axis=(1, 2))
+        if np.any(error > 1e-6) or np.any(np.linalg.det(rotations) < 0):
+            k = int(np.argmax(error))
+            raise InputError(f"packing key 'rotation': expected proper rotation matrices; "
+                             f"particle {k}'s is not orthonormal (error {error[k]:.2g}) or mirrors")
+        if np.any(arrays["phase"] < 0):
+            raise InputError("packing key 'phase': expected population indices >= 0")
+    names: Any = []
     if "population_names" in arrays:
-        names = list(json.loads(str(arrays.pop("population_names"))))
+        raw = arrays.pop("population_names")
+        try:
+            names = json.loads(str(raw)) if raw.dtype.kind in "US" and raw.ndim == 0 else None
+        except ValueError:
+            names = None
+        if not isinstance(names, list) or not all(isinstance(v, str) and v for v in names):
+            raise InputError("packing key 'population_names': expected a JSON list of non-empty "
+                             f"names, got {str(raw)[:80]!r}")
+        if n > 0 and names and int(arrays["phase"].max()) >= len(names):
+            raise InputError(f"packing key 'phase': population {int(arrays['phase'].max())} has "
+                             f"no name in 'population_names' ({len(names)} names)")
     extras = {k: v for k, v in arrays.items() if k not in _REQUIRED}
     return Packing(
         box=arrays["box"],

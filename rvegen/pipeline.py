@@ -56,6 +56,8 @@ def pack(scene: Scene, progress: Callable[[int, int], None] | None = None,
 
         packing, stats = deposit(scene.container, scene.populations, scene.packing, progress)
         details: dict[str, Any] = stats.as_dict()
+        if scene.packing.rolling == "step":  # the bound the certificate holds it to
+            packing.extras["overlap_tolerance"] = np.array(overlap_tolerance(scene))
     elif scene.packing.method == "optimize":
         from rvegen.optimize import optimize_packing
 
@@ -162,67 +164,125 @@ def mesh(packing: Packing, spec: Any, names: list[str] | None = None,
 
 def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
                names: list[str] | None = None,
-               progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+               progress: Callable[[str], None] | None = None,
+               folder: Any = None, extra: dict[str, Any] | None = None,
+               record: dict[str, Any] | None = None) -> dict[str, Any]:
     """Mesh, write every format and ``mesh.json``, certify what was written.
+
+    The files go through the output folder's owner (:class:`rvegen.folder.RunFolder`):
+    ``folder`` when the caller holds it, else one opened on ``out`` for this
+    stage alone (a new run holding the mesh). ``extra`` maps names of files of
+    an earlier stage to what this stage rewrites them with (a dict, or a
+    function of the mesh report returning one, written as JSON), such as
+    ``metrics.json`` with the mesh's summary. ``record`` is added to
+    ``mesh.json`` (``rvegen mesh --force`` notes the packing's failures).
 
     Returns the mesh report. Raises :class:`~rvegen.errors.StageError` when
     gmsh fails (nothing is written) or when the written mesh fails its
-    certificate (the files stay for inspection).
+    certificate (its files are kept for inspection and ``run.json`` marks the
+    stage failed).
     """
+    if folder is None:
+        from rvegen.folder import RunFolder
+
+        with RunFolder(out, command="rvegen.pipeline.mesh_stage") as owned:
+            return mesh_stage(packing, spec, out, names, progress, owned, extra, record)
+    import shutil
+
     from rvegen.errors import StageError
     from rvegen.mesh.output import write_mesh
+    from rvegen.mesh.session import interruptible
     from rvegen.verify_mesh import certify_mesh_file
 
+    if packing.n == 0:
+        raise StageError("the packing holds no particles: nothing to mesh")
     started = time.perf_counter()
-    result = mesh(packing, spec, names, progress)
+    result = interruptible(mesh, packing, spec, names, progress)
     clock = time.perf_counter()
     report = result.report
-    paths = write_mesh(result, out, report)
-    report["timings"]["export"] = time.perf_counter() - clock
-    check = next((paths[f"mesh.{f}"] for f in ("vtu", "msh", "xdmf", "msh22", "inp")
-                  if f"mesh.{f}" in paths), None)
-    if check is not None:
-        clock = time.perf_counter()
-        certificate = certify_mesh_file(check, report)
-        report["certificate"] = {"file": check.name, "ok": certificate.ok,
-                                 "checks": certificate.checks, "failures": certificate.failures,
-                                 "phase_volumes": certificate.details.get("phase_volumes"),
-                                 "phase_volume_errors":
-                                     certificate.details.get("phase_volume_errors")}
-        box_volume = float(np.prod(np.diff(np.array(report["box"]), axis=0)))
-        meshed_matrix = dict(certificate.details["phase_volumes"]).get("0", 0.0)  # type: ignore[call-overload]
-        report["volume_fraction"]["meshed"] = 1.0 - meshed_matrix / box_volume
-        report["timings"]["check"] = time.perf_counter() - clock
-    report["files"] = sorted(p.name for p in paths.values())
-    report["seconds"] = time.perf_counter() - started
-    write_json(Path(out) / "mesh.json", report)
-    if check is not None and not report["certificate"]["ok"]:
+    report.update(record or {})
+    staging = folder.staging("mesh")
+    try:
+        paths = write_mesh(result, staging, report)
+        report["timings"]["export"] = time.perf_counter() - clock
+        check = next((paths[f"mesh.{f}"] for f in ("vtu", "msh", "xdmf", "msh22", "inp")
+                      if f"mesh.{f}" in paths), None)
+        if check is not None:
+            clock = time.perf_counter()
+            certificate = certify_mesh_file(check, report)
+            report["certificate"] = {"file": check.name, "ok": certificate.ok,
+                                     "checks": certificate.checks,
+                                     "failures": certificate.failures,
+                                     "phase_volumes": certificate.details.get("phase_volumes"),
+                                     "phase_volume_errors":
+                                         certificate.details.get("phase_volume_errors")}
+            box_volume = float(np.prod(np.diff(np.array(report["box"]), axis=0)))
+            volumes = dict(certificate.details.get("phase_volumes") or {})  # type: ignore[call-overload]
+            report["volume_fraction"]["meshed"] = 1.0 - volumes.get("0", 0.0) / box_volume
+            report["timings"]["check"] = time.perf_counter() - clock
+        report["files"] = sorted(p.name for p in paths.values())
+        report["seconds"] = time.perf_counter() - started
+        write_json(staging / "mesh.json", report)
+        failed = check is not None and not report["certificate"]["ok"]
+        for name, content in (extra or {}).items():
+            write_json(staging / name, content(report) if callable(content) else content)
+        folder.commit("mesh", staging, "failed" if failed else "done",
+                      {"seconds": report["seconds"]})
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    if failed:
         raise StageError("the mesh failed its certificate: "
                          + "; ".join(report["certificate"]["failures"]))
     return report
 
 
+def scene_record(scene: Scene, overrides: list[str] | None = None) -> dict[str, Any]:
+    """What ``run.json`` says about the scene: its file, checksum, overrides and tables."""
+    record: dict[str, Any] = {"path": None, "sha256": None, "overrides": list(overrides or []),
+                              "tables": scene.raw}
+    if scene.source is not None:
+        from rvegen.folder import sha256
+
+        record["path"] = str(scene.source)
+        try:
+            record["sha256"] = sha256(Path(scene.source))
+        except OSError:
+            pass
+    return record
+
+
 def run(scene: Scene, out: str | os.PathLike,
         progress: Callable[[int, int], None] | None = None,
         stage_progress: Callable[[str], None] | None = None,
-        start_progress: Callable[[int, int, float | None, str], None] | None = None) -> dict[str, Any]:
+        start_progress: Callable[[int, int, float | None, str], None] | None = None,
+        *, command: str = "", overrides: list[str] | None = None) -> dict[str, Any]:
     """Every stage the scene asks for; writes ``packing.npz`` and ``metrics.json`` to ``out``.
 
-    An optimisation writes ``packing.npz`` each time it finds a better
-    certified packing, so a run stopped early keeps the best so far.
+    The folder is owned for the length of the run (:class:`rvegen.folder.RunFolder`):
+    a second run into it stops at once, and the files of an earlier run are
+    removed when this run's packing lands, so the folder never mixes two runs.
+    The scene's limits (``[limits]``) are checked before anything is done.
+
+    An optimisation writes ``packing.npz`` with its ``metrics.json`` each time
+    it finds a better certified packing, so a run stopped early keeps the best
+    so far, described. A stop asked for by Ctrl-C or SIGTERM while optimising
+    ends with the best packing and its metrics written, then raises
+    :class:`KeyboardInterrupt` (or :class:`rvegen.errors.Terminated`).
 
     Returns the metrics document. Raises :class:`~rvegen.errors.StageError`
     after writing both files when the certificate fails.
     """
-    from rvegen.errors import StageError
+    from rvegen.folder import RunFolder
+    from rvegen.limits import check_scene
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    def keep_best(packing: Packing) -> None:
-        packing.save(out / "packing.npz")
+    check_scene(scene)
+    with RunFolder(out, command=command, scene=scene_record(scene, overrides)) as folder:
+        return _run(scene, Path(out), folder, progress, stage_progress, start_progress)
 
-    result = pack(scene, progress, on_best=keep_best, start_progress=start_progress)
-    result.packing.save(out / "packing.npz")
+
+def _pack_files(folder: Any, scene: Scene, result: PackResult,
+                status: str) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Measure, certify and commit a packing with its metrics as the run's pack stage."""
     started = time.perf_counter()
     metrics = measure(result.packing, scene)
     analyse_seconds = time.perf_counter() - started
@@ -231,27 +291,58 @@ def run(scene: Scene, out: str | os.PathLike,
     timings = {"pack": result.seconds, "analyse": analyse_seconds,
                "check": time.perf_counter() - started}
     document = metrics_document(scene, result, metrics, certificate, timings)
-    write_json(out / "metrics.json", document)
+    if not certificate["ok"]:
+        status = "failed"
+    with folder.stage("pack", status, {"seconds": result.seconds}) as staging:
+        result.packing.save(staging / "packing.npz")
+        write_json(staging / "metrics.json", document)
+    return document, certificate
+
+
+def _run(scene: Scene, out: Path, folder: Any, progress: Any, stage_progress: Any,
+         start_progress: Any) -> dict[str, Any]:
+    from rvegen.errors import StageError, Terminated
+
+    started_pack = time.perf_counter()
+
+    def keep_best(packing: Packing) -> None:
+        volume = float(packing.extras.get("box_volume", np.prod(packing.size)))
+        partial = PackResult(packing, {"status": "running", "box_volume": volume},
+                             time.perf_counter() - started_pack)
+        _pack_files(folder, scene, partial, "running")
+
+    result = pack(scene, progress, on_best=keep_best, start_progress=start_progress)
+    status = "interrupted" if result.stats.get("status") == "interrupted" else "done"
+    document, certificate = _pack_files(folder, scene, result, status)
+    if status == "interrupted":
+        message = "stopped while optimising; kept the best certified packing and its metrics"
+        if result.stats.get("stopped_by") == "SIGTERM":
+            raise Terminated(message)
+        raise KeyboardInterrupt(message)
     if not certificate["ok"]:
         raise StageError("the packing failed its certificate: " + "; ".join(certificate["failures"]))
     failure: StageError | None = None
     if scene.mesh is not None:
-        try:
-            report = mesh_stage(result.packing, scene.mesh, out, scene.population_names,
-                                stage_progress)
-            timings["mesh"] = report["seconds"]
+        def with_mesh(report: dict[str, Any]) -> dict[str, Any]:
+            document["timings"]["mesh"] = report["seconds"]
             document["mesh"] = _mesh_summary(report)
+            return document
+
+        try:
+            mesh_stage(result.packing, scene.mesh, out, scene.population_names,
+                       stage_progress, folder, {"metrics.json": with_mesh})
         except StageError as exc:
+            document.pop("mesh", None)
             document["mesh_error"] = str(exc)
             failure = exc
-        write_json(out / "metrics.json", document)
+            if folder.manifest["stages"].get("mesh", {}).get("status") != "failed":
+                with folder.stage("pack", "done", {"mesh_error": str(exc)}) as staging:
+                    result.packing.save(staging / "packing.npz")
+                    write_json(staging / "metrics.json", document)
     if scene.report:
         from rvegen.report import build_report
 
-        started = time.perf_counter()
-        build_report(out)
-        timings["report"] = time.perf_counter() - started
-        write_json(out / "metrics.json", document)
+        build_report(out, folder=folder, metrics=document)
     if failure is not None:
         raise failure
     return document

@@ -20,7 +20,9 @@ from typing import Any
 from rvegen import distributions
 from rvegen.distributions import SizeDistribution
 from rvegen.errors import SceneError
+from rvegen.limits import Limits, parse_limits
 from rvegen.mesh.spec import MeshSpec, parse_mesh
+from rvegen.tables import Table as _Table
 
 __all__ = [
     "Scene", "Container", "Population", "PackingSpec", "AnalysisSpec",
@@ -108,91 +110,12 @@ class Scene:
     source: Path | None = None
     mesh: MeshSpec | None = None
     report: bool = False
+    limits: Limits = field(default_factory=Limits)
 
     @property
     def population_names(self) -> list[str]:
         """Names of the populations, in scene order (the packing's ``phase``)."""
         return [p.name for p in self.populations]
-
-
-class _Table:
-    """A TOML table with its dotted path; remembers which keys were read."""
-
-    def __init__(self, data: Any, path: str):
-        if not isinstance(data, dict):
-            raise SceneError(path, "a table", data)
-        self.data, self.path = data, path
-        self.used: set[str] = set()
-
-    def entry(self, key: str) -> str:
-        return f"{self.path}.{key}" if self.path else key
-
-    def get(self, key: str, default: Any = None) -> Any:
-        self.used.add(key)
-        return self.data.get(key, default)
-
-    def has(self, key: str) -> bool:
-        return key in self.data
-
-    def number(self, key: str, default: Any = ..., *, positive: bool = False,
-               minimum: float | None = None) -> float:
-        value = self.get(key, default)
-        if value is None and default is None:
-            return None  # type: ignore[return-value]
-        if value is ...:
-            raise SceneError(self.entry(key), "a number (required)")
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise SceneError(self.entry(key), "a finite number", value)
-        if positive and value <= 0:
-            raise SceneError(self.entry(key), "a positive number", value)
-        if minimum is not None and value < minimum:
-            raise SceneError(self.entry(key), f"a number >= {minimum}", value)
-        return float(value)
-
-    def integer(self, key: str, default: Any = ..., *, minimum: int = 0) -> int:
-        value = self.get(key, default)
-        if value is None and default is None:
-            return None  # type: ignore[return-value]
-        if value is ...:
-            raise SceneError(self.entry(key), "an integer (required)")
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            raise SceneError(self.entry(key), f"an integer >= {minimum}", value)
-        return int(value)
-
-    def boolean(self, key: str, default: bool) -> bool:
-        value = self.get(key, default)
-        if not isinstance(value, bool):
-            raise SceneError(self.entry(key), "true or false", value)
-        return value
-
-    def choice(self, key: str, options: tuple[str, ...], default: Any = ...) -> str:
-        value = self.get(key, default)
-        if value not in options:
-            want = " or ".join(repr(o) for o in options)
-            raise SceneError(self.entry(key), want + ("" if value is not ... else " (required)"),
-                             *(() if value is ... else (value,)))
-        return str(value)
-
-    def triple(self, key: str, kind: type, default: Any = ...) -> tuple:
-        value = self.get(key, default)
-        name = "booleans" if kind is bool else "numbers"
-        if value is ...:
-            raise SceneError(self.entry(key), f"a list of three {name} (required)")
-        ok = isinstance(value, list) and len(value) == 3 and all(
-            isinstance(v, bool) if kind is bool
-            else isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
-            for v in value)
-        if not ok:
-            raise SceneError(self.entry(key), f"a list of three {name}", value)
-        return tuple(kind(v) for v in value)
-
-    def finish(self) -> None:
-        unknown = sorted(set(self.data) - self.used)
-        if unknown:
-            known = ", ".join(sorted(self.used))
-            where = f"[{self.path}]" if self.path else "the scene"
-            raise SceneError(self.entry(unknown[0]),
-                             f"a key known in {where} ({known}); this one is unknown")
 
 
 def _size_distribution(table: _Table, pop_path: str) -> SizeDistribution:
@@ -388,8 +311,10 @@ def _packing(raw: dict[str, Any]) -> PackingSpec:
         raise SceneError("packing.step_angle", "no step_angle unless rolling = 'step'",
                          table.get("step_angle"))
     step = table.number("step_angle", 0.01, positive=True)
-    if step > 0.5:
-        raise SceneError("packing.step_angle", "an angle in radians of at most 0.5", step)
+    if step > 0.1:
+        raise SceneError("packing.step_angle", "an angle in radians of at most 0.1 (a step lets "
+                         "spheres overlap by up to 2 x (r_max/r_min) x step_angle of the smaller "
+                         "radius)", step)
     max_particles = table.integer("max_particles", None, minimum=1)
     stop = table.integer("stop_after_rejections", None, minimum=1)
     table.finish()
@@ -446,9 +371,10 @@ def _check_optimize(container: Container, populations: tuple[Population, ...], p
 def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     """Validate the tables of a scene (as ``tomllib`` returns them)."""
     for key in raw:
-        if key not in ("container", "population", "packing", "analysis", "mesh", "report"):
+        if key not in ("container", "population", "packing", "analysis", "mesh", "report",
+                       "limits"):
             raise SceneError(key, "one of the tables container, population, packing, analysis, "
-                             "mesh, report", "an unknown table")
+                             "mesh, report, limits", "an unknown table")
     packing = _packing(raw)
     container = _container(raw, packing.method)
     populations = _populations(raw)
@@ -473,8 +399,9 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     mesh = parse_mesh(raw["mesh"]) if "mesh" in raw else None
     if "report" in raw:
         _Table(raw["report"], "report").finish()  # an empty table: make the report
+    limits = parse_limits(raw.get("limits", {}))
     return Scene(container, populations, packing, analysis, copy.deepcopy(raw), source, mesh,
-                 "report" in raw)
+                 "report" in raw, limits)
 
 
 def _parse_value(text: str) -> Any:
@@ -532,6 +459,9 @@ def load_scene(path: str | os.PathLike, overrides: list[str] | None = None) -> S
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise SceneError(str(path), "a readable scene file", exc.strerror) from exc
+    except UnicodeDecodeError as exc:
+        raise SceneError(str(path), "a scene file in UTF-8 (TOML's encoding); byte "
+                         f"{exc.start} is not UTF-8") from exc
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

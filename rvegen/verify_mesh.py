@@ -208,7 +208,13 @@ def certify_mesh_file(path: str | Path, report: dict[str, Any] | None = None,
         if not report_path.is_file():
             raise InputError(f"'{report_path}' not found: the mesh check needs the report "
                              "written beside the mesh")
-        report = json.loads(report_path.read_text())
+        try:
+            report = json.loads(report_path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, ValueError) as exc:
+            raise InputError(f"'{report_path}' is not readable JSON ({exc})") from exc
+        needed = [k for k in ("box", "periodic", "volume_tolerance") if k not in report]
+        if needed:
+            raise InputError(f"'{report_path}': missing entries {needed}")
     try:
         mesh = meshio.read(path)
     except Exception as exc:  # meshio raises many kinds

@@ -89,7 +89,7 @@ def test_console_script_runs(examples, tmp_path):
     assert out.returncode == 0, out.stderr
 
 
-def test_stepped_rolling_is_certified_against_its_own_bound(examples, tmp_path):
+def test_stepped_rolling_is_certified_against_its_own_bound(examples, tmp_path, capsys):
     out = tmp_path / "stepped"
     status = main(["run", str(examples / "powder_bed.toml"), "--out", str(out), *SMALL,
                    "--set", "packing.rolling=step", "--set", "packing.step_angle=0.02",
@@ -98,5 +98,7 @@ def test_stepped_rolling_is_certified_against_its_own_bound(examples, tmp_path):
     certificate = json.loads((out / "metrics.json").read_text())["certificate"]
     assert certificate["overlap_tolerance"] == pytest.approx(2 * 2 * 0.02)
     assert 1e-9 < certificate["max_overlap"] <= certificate["overlap_tolerance"]
-    assert main(["check", str(out / "packing.npz")]) == 1
-    assert main(["check", str(out / "packing.npz"), "--overlap-tolerance", "0.08"]) == 0
+    # check holds the packing to the bound it states, and says so; a strict bound fails it
+    assert main(["check", str(out / "packing.npz")]) == 0
+    assert "bound stated by the packing" in capsys.readouterr().out
+    assert main(["check", str(out / "packing.npz"), "--overlap-tolerance", "1e-9"]) == 1

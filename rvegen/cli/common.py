@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Callable
+from typing import Any
 
 
 def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
@@ -102,15 +103,19 @@ def run_scene(args: argparse.Namespace, stages: tuple[str, ...] | None = None) -
     scene = load_scene(args.scene, args.overrides)
     if stages is not None and "pack" in stages and len(stages) == 1:
         scene = dataclasses.replace(scene, mesh=None, report=False)
+    command = " ".join(["rvegen", args.command, str(args.scene), "--out", str(args.out),
+                        *(f"--set {item}" for item in args.overrides)])
+    options: dict[str, Any] = {"command": command, "overrides": list(args.overrides)}
     if scene.packing.method == "optimize":
         starts = StartProgress(args.quiet, scene.packing.starts)
         try:
-            return run(scene, args.out, None, stage_printer(args.quiet), starts.callback())
+            return run(scene, args.out, None, stage_printer(args.quiet), starts.callback(),
+                       **options)
         finally:
             starts.close()
     progress = Progress(args.quiet)
     try:
-        return run(scene, args.out, progress.callback(), stage_printer(args.quiet))
+        return run(scene, args.out, progress.callback(), stage_printer(args.quiet), **options)
     finally:
         progress.close()
 

@@ -1,9 +1,18 @@
-"""``rvegen mesh PACKING --out DIR``: a conforming, periodic tetrahedral mesh of the RVE."""
+"""``rvegen mesh PACKING --out DIR``: a conforming, periodic tetrahedral mesh of the RVE.
+
+The packing is certified first; one that fails (overlaps, a particle outside
+its box) is refused unless ``--force``, which meshes it anyway and records so
+in ``mesh.json`` and ``run.json``. When ``PACKING`` is the packing of the run
+in ``DIR`` (the same file, by checksum), the mesh joins that run and replaces
+its mesh and report; otherwise ``DIR`` gets a new run that holds the mesh.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
+from typing import Any
 
 
 def add_parser(commands: argparse._SubParsersAction) -> None:
@@ -12,9 +21,12 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
                                  "DIR/surface.<ext>, DIR/mesh.json", description=__doc__)
     parser.add_argument("packing", metavar="PACKING", help="packing.npz")
     parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
-    parser.add_argument("--scene", metavar="SCENE", help="scene whose [mesh] table to use")
+    parser.add_argument("--scene", metavar="SCENE", help="scene whose [mesh] and [limits] to use")
     parser.add_argument("--set", metavar="mesh.KEY=VALUE", action="append", default=[],
-                        dest="overrides", help="override one [mesh] entry (TOML value)")
+                        dest="overrides",
+                        help="override one [mesh] or [limits] entry (TOML value)")
+    parser.add_argument("--force", action="store_true",
+                        help="mesh a packing that fails its certificate (recorded in mesh.json)")
     parser.add_argument("--quiet", action="store_true", help="print nothing on success")
 
 
@@ -22,6 +34,7 @@ def _spec(args: argparse.Namespace):  # noqa: ANN202
     import tomllib
 
     from rvegen.errors import SceneError
+    from rvegen.limits import parse_limits
     from rvegen.mesh.spec import parse_mesh
     from rvegen.scene import apply_overrides
 
@@ -30,26 +43,73 @@ def _spec(args: argparse.Namespace):  # noqa: ANN202
         try:
             with open(args.scene, "rb") as handle:
                 raw = tomllib.load(handle)
-        except (OSError, tomllib.TOMLDecodeError) as exc:
+        except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
             raise SceneError(str(args.scene), f"a readable TOML scene ({exc})") from exc
     for item in args.overrides:
-        if not item.startswith("mesh."):
-            raise SceneError(item.split("=")[0], "an override of a [mesh] entry (mesh.KEY=VALUE)")
-    raw = apply_overrides({"mesh": raw.get("mesh", {})}, args.overrides)
-    return parse_mesh(raw["mesh"])
+        if not item.startswith(("mesh.", "limits.")):
+            raise SceneError(item.split("=")[0], "an override of a [mesh] or [limits] entry "
+                             "(mesh.KEY=VALUE, limits.KEY=VALUE)")
+    raw = apply_overrides({"mesh": raw.get("mesh", {}), "limits": raw.get("limits", {})},
+                          args.overrides)
+    return parse_mesh(raw["mesh"]), parse_limits(raw["limits"])
 
 
 def execute(args: argparse.Namespace) -> int:
-    """Mesh, write, certify."""
-    from rvegen.packing import load_packing
-    from rvegen.pipeline import mesh_stage
+    """Certify, mesh, write, certify the mesh."""
+    import shutil
 
-    spec = _spec(args)
-    packing = load_packing(args.packing)
     from rvegen.cli.common import stage_printer
+    from rvegen.errors import InputError
+    from rvegen.folder import RunFolder, read_manifest, sha256
+    from rvegen.limits import check_mesh
+    from rvegen.packing import load_packing
+    from rvegen.pipeline import _mesh_summary, mesh_stage
+    from rvegen.verify import certify
 
-    report = mesh_stage(packing, spec, args.out, packing.population_names,
-                        stage_printer(args.quiet))
+    spec, limits = _spec(args)
+    source = Path(args.packing)
+    packing = load_packing(source)
+    if packing.n == 0:
+        raise InputError(f"packing file '{source}' holds no particles: nothing to mesh")
+    tolerance = packing.extras.get("overlap_tolerance")
+    options: dict[str, Any] = {} if tolerance is None or packing.is_bodies else {
+        "overlap_tolerance": float(tolerance)}
+    certificate = certify(packing, **options)
+    if not certificate.ok and not args.force:
+        raise InputError(f"packing file '{source}' fails its certificate ("
+                         + "; ".join(certificate.failures)[:300]
+                         + "); mesh it anyway with --force")
+    check_mesh(packing, spec, limits)
+    out = Path(args.out)
+    digest = sha256(source)
+    inside = out.is_dir() and source.resolve() == (out / "packing.npz").resolve()
+    command = " ".join(["rvegen mesh", str(source), "--out", str(out),
+                        *(f"--set {item}" for item in args.overrides)]
+                       + (["--force"] if args.force else []))
+    with RunFolder(out, command=command, join={"packing.npz": digest},
+                   inputs={"packing": {"path": str(source.resolve()), "sha256": digest}}) as folder:
+        extra = {}
+        if not folder.joined and inside:  # a packing with no run of ours around it: keep it
+            with folder.stage("pack", "adopted") as staging:
+                shutil.copy2(source, staging / "packing.npz")
+        elif folder.joined and "metrics.json" in (read_manifest(out) or {}).get("files", {}):
+            import json
+
+            metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
+
+            def with_mesh(report: dict) -> dict:
+                metrics.pop("mesh_error", None)
+                metrics.setdefault("timings", {})["mesh"] = report["seconds"]
+                metrics["mesh"] = _mesh_summary(report)
+                return metrics
+
+            extra = {"metrics.json": with_mesh}
+        if not certificate.ok:
+            spec_forced = {"forced": True, "packing_certificate_failures": certificate.failures}
+        else:
+            spec_forced = {}
+        report = mesh_stage(packing, spec, out, packing.population_names,
+                            stage_printer(args.quiet), folder, extra, spec_forced)
     for warning in report.get("warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
     if not args.quiet:

@@ -1,15 +1,14 @@
 """Write a meshed RVE: ``mesh.<ext>`` per format, ``surface.<ext>`` for BEM, ``mesh.json``.
 
-Everything is written into a temporary folder beside the outputs and moved
-into place only when every file is complete, so a failure leaves no
+:func:`write_mesh` writes into the folder it is given; the pipeline gives it
+the mesh stage's staging folder (:class:`rvegen.folder.RunFolder`), which is
+moved into place only when every file is complete, so a failure leaves no
 half-written mesh and keeps whatever an earlier stage wrote.
 """
 
 from __future__ import annotations
 
 import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -54,30 +53,24 @@ def write_mesh(result: MeshResult, out: str | os.PathLike,
     """Write every requested format and the report; returns the paths by role."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=".mesh-", dir=out))
     written: dict[str, Path] = {}
-    try:
-        extracted = result.extracted
-        volume = extracted.volume_mesh()
-        with_sets = extracted.volume_mesh(with_sets=True, names=result.names)
-        surface = extracted.surface_mesh()
-        for fmt in result.spec.formats:
-            name = FILE_NAMES[fmt][0]
-            if fmt in result.msh:
-                (staging / name).write_bytes(result.msh[fmt])
-            elif fmt == "msh22":
-                _write_meshio(extracted.gmsh_mesh(), staging / name, fmt)
-            else:
-                _write_meshio(with_sets if fmt == "inp" else volume, staging / name, fmt)
-            written[f"mesh.{fmt}"] = out / name
-            surface_mesh = _gmsh_tags(extracted.surface_mesh()) if fmt.startswith("msh") \
-                else surface
-            _write_meshio(surface_mesh, staging / _surface_name(fmt), fmt)
-            written[f"surface.{fmt}"] = out / _surface_name(fmt)
-        write_json(staging / "mesh.json", report if report is not None else result.report)
-        written["report"] = out / "mesh.json"
-        for path in written.values():
-            os.replace(staging / path.name, path)
-    finally:
-        shutil.rmtree(staging, ignore_errors=True)
+    extracted = result.extracted
+    volume = extracted.volume_mesh()
+    with_sets = extracted.volume_mesh(with_sets=True, names=result.names)
+    surface = extracted.surface_mesh()
+    for fmt in result.spec.formats:
+        name = FILE_NAMES[fmt][0]
+        if fmt in result.msh:
+            (out / name).write_bytes(result.msh[fmt])
+        elif fmt == "msh22":
+            _write_meshio(extracted.gmsh_mesh(), out / name, fmt)
+        else:
+            _write_meshio(with_sets if fmt == "inp" else volume, out / name, fmt)
+        written[f"mesh.{fmt}"] = out / name
+        surface_mesh = _gmsh_tags(extracted.surface_mesh()) if fmt.startswith("msh") \
+            else surface
+        _write_meshio(surface_mesh, out / _surface_name(fmt), fmt)
+        written[f"surface.{fmt}"] = out / _surface_name(fmt)
+    write_json(out / "mesh.json", report if report is not None else result.report)
+    written["report"] = out / "mesh.json"
     return written

@@ -1,12 +1,22 @@
-"""One gmsh session at a time, opened and always closed by a context manager."""
+"""One gmsh session at a time, opened and always closed by a context manager.
+
+gmsh runs in a worker thread (:func:`interruptible`), so that Ctrl-C and
+SIGTERM reach Python at once, even inside a long ``generate``: the main thread
+stops, the stage's staging files are removed, and the command line exits
+without waiting for gmsh (it cannot be stopped mid-call, and is abandoned).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from typing import Any
+from typing import Any, TypeVar
 
-__all__ = ["gmsh_session"]
+__all__ = ["gmsh_session", "interruptible", "abandoned"]
+
+T = TypeVar("T")
+_ABANDONED: list[threading.Thread] = []
 
 
 @contextmanager
@@ -15,12 +25,14 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
 
     Errors inside gmsh raise Python exceptions (``General.AbortOnError``), so
     a failed stage cannot leave a session open or print past its caller.
+    gmsh's own SIGINT handler (which ends the process at once) is not
+    installed: Python's stays.
     """
     import gmsh
 
     if gmsh.isInitialized():
         raise RuntimeError("a gmsh session is already open")
-    gmsh.initialize(["rvegen"], readConfigFiles=False)
+    gmsh.initialize(["rvegen"], readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 1 if verbose else 0)
         gmsh.option.setNumber("General.Verbosity", 5 if verbose else 2)
@@ -29,3 +41,45 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
         yield gmsh
     finally:
         gmsh.finalize()
+
+
+def interruptible(function: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """``function(*args, **kwargs)`` in a worker thread; the main thread stays able to take signals.
+
+    Returns its result or raises its exception. A KeyboardInterrupt (Ctrl-C,
+    or SIGTERM as :class:`rvegen.errors.Terminated`) in the main thread is
+    raised at once; the worker is left to run out (:func:`abandoned`).
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return function(*args, **kwargs)
+    box: dict[str, Any] = {}
+
+    def work() -> None:
+        try:
+            box["value"] = function(*args, **kwargs)
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller
+            box["error"] = exc
+
+    import signal
+
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    worker = threading.Thread(target=work, name="rvegen-gmsh", daemon=True)
+    worker.start()
+    try:
+        while worker.is_alive():
+            worker.join(0.2)
+            for number, handler in handlers.items():  # gmsh installs its own at initialise
+                if handler is not None:
+                    signal.signal(number, handler)
+    except BaseException:
+        if worker.is_alive():
+            _ABANDONED.append(worker)
+        raise
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def abandoned() -> bool:
+    """True when a gmsh worker was left running by an interrupt (exit without finalising)."""
+    return any(worker.is_alive() for worker in _ABANDONED)

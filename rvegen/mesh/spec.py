@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from rvegen.errors import SceneError
+from rvegen.tables import Table
 
 __all__ = ["MeshSpec", "parse_mesh", "FORMATS", "ALGORITHMS", "CONTACTS"]
 
@@ -82,9 +83,7 @@ class MeshSpec:
 
 def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
     """Validate a ``[mesh]`` table."""
-    from rvegen.scene import _Table
-
-    table = _Table(data, path)
+    table = Table(data, path)
     size = table.number("size", None, positive=True)
     relative = table.number("relative_size", None, positive=True)
     if size is not None and relative is not None:

@@ -96,6 +96,7 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
     volume = float(bodies.volume.sum())
     report = {
         "status": result.status,
+        "stopped_by": result.stopped_by,
         "box_volume": result.best.volume,
         "box": result.best.box.tolist(),
         "density": volume / result.best.volume,

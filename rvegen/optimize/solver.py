@@ -73,6 +73,7 @@ class OptimizeResult:
     history: list[dict[str, Any]] = field(default_factory=list)
     starts: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
+    stopped_by: str | None = None
 
 
 def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: list[str],
@@ -101,26 +102,36 @@ class _Stop:
 
     def __init__(self) -> None:
         self.requested = False
-        self._previous: Any = None
+        self.signal: str | None = None
+        self._previous: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: Any) -> None:
+        import signal
+
         if self.requested:
+            if signum == signal.SIGTERM:
+                from rvegen.errors import Terminated
+
+                raise Terminated("terminated (SIGTERM)")
             raise KeyboardInterrupt
         self.requested = True
+        self.signal = signal.Signals(signum).name
 
     def __enter__(self) -> _Stop:
         import signal
         import threading
 
         if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+            for number in (signal.SIGINT, signal.SIGTERM):
+                self._previous[number] = signal.signal(number, self._handle)
         return self
 
     def __exit__(self, *exc: object) -> None:
         import signal
 
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
+        for number, handler in self._previous.items():
+            signal.signal(number, handler)
+        self._previous = {}
 
 
 class _NLP:
@@ -310,7 +321,10 @@ def optimise(bodies: Bodies, opts: Options,
                 step_delta = delta
                 eps = max(opts.smoothing_start, opts.smoothing)
                 for _ in range(opts.max_rounds):
-                    if time.perf_counter() >= deadline or step_delta < 1e-6 * scale or stop.requested:
+                    if time.perf_counter() >= deadline:
+                        info["cut_by_time_limit"] = True
+                        break
+                    if step_delta < 1e-6 * scale or stop.requested:
                         break
                     before = layout.volume
                     new, planes, stats = _solve_round(bodies, layout, known, opts, step_delta, gap,
@@ -339,6 +353,9 @@ def optimise(bodies: Bodies, opts: Options,
             result.status = "interrupted"
         if stop.requested:
             result.status = "interrupted"
+            result.stopped_by = stop.signal
+    if result.status == "done" and any(info.get("cut_by_time_limit") for info in result.starts):
+        result.status = "time limit"  # the last start ran out of its share of the time
     if result.best is None and result.status == "done":
         result.status = "no certified layout"
     result.seconds = time.perf_counter() - started

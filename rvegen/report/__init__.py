@@ -12,6 +12,8 @@ from __future__ import annotations
 import html
 import json
 import os
+import shutil
+import time
 from pathlib import Path
 from typing import Any
 
@@ -195,18 +197,81 @@ margin:0.5em;vertical-align:top}img{max-width:520px;border:1px solid #ddd}
 padding:0.8em;overflow:auto}"""
 
 
-def build_report(out: str | os.PathLike) -> Path:
-    """Write ``out/report.html`` and ``out/figures/*.png`` from the files in ``out``."""
+def _read_json(path: Path) -> dict:
     from rvegen.errors import InputError
+
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"'{path}' is not readable JSON ({exc})") from exc
+    if not isinstance(document, dict):
+        raise InputError(f"'{path}': expected a JSON object, got {type(document).__name__}")
+    return document
+
+
+def build_report(out: str | os.PathLike, *, folder: Any = None,
+                 metrics: dict | None = None) -> Path:
+    """Write ``out/report.html`` and ``out/figures/*.png`` from the files in ``out``.
+
+    The files read are first checked against the folder's ``run.json`` (a file
+    of another run, or changed since, is refused before anything is drawn);
+    the report is then the run's ``report`` stage (:class:`rvegen.folder.RunFolder`).
+    ``folder`` and ``metrics`` are given by a pipeline that holds the folder.
+    """
+    from rvegen.errors import InputError
+    from rvegen.folder import RunFolder, verify_files
     from rvegen.packing import load_packing
 
     out = Path(out)
+    if folder is None:
+        if not out.is_dir():
+            raise InputError(f"'{out}' is not a folder written by rvegen run/pack/mesh")
+        if not (out / "metrics.json").is_file():
+            raise InputError(f"'{out / 'metrics.json'}' not found: run 'rvegen pack' or "
+                             "'rvegen run' first")
+        names = [name for name in ("packing.npz", "metrics.json", "mesh.json")
+                 if (out / name).is_file()]
+        mesh_path = _mesh_file(out)
+        if mesh_path is not None:
+            names.append(mesh_path.name)
+        manifest = verify_files(out, names)
+        join = {name: manifest["files"][name]["sha256"] for name in names}  # type: ignore[index]
+        with RunFolder(out, command="rvegen report", join=join) as owned:
+            if not owned.joined:
+                raise InputError(f"'{out}' changed while the report was starting; run it again")
+            return build_report(out, folder=owned)
+    started = time.perf_counter()
     metrics_path = out / "metrics.json"
-    if not metrics_path.is_file():
-        raise InputError(f"'{metrics_path}' not found: run 'rvegen pack' or 'rvegen run' first")
-    metrics = json.loads(metrics_path.read_text())
+    if metrics is None:
+        if not metrics_path.is_file():
+            raise InputError(f"'{metrics_path}' not found: run 'rvegen pack' or 'rvegen run' first")
+        metrics = _read_json(metrics_path)
     packing = load_packing(out / "packing.npz")
-    figures = out / "figures"
+    mesh_json = out / "mesh.json"
+    mesh_report = _read_json(mesh_json) if mesh_json.is_file() else None
+    staging = folder.staging("report")
+    try:
+        try:
+            page = _render(out, staging, metrics, packing, mesh_report)
+        except (KeyError, TypeError, IndexError) as exc:
+            raise InputError(f"'{out}': metrics.json or mesh.json lacks an entry the report "
+                             f"needs ({type(exc).__name__}: {exc})") from exc
+        write_text(staging / "report.html", page)
+        metrics = dict(metrics)
+        metrics["timings"] = dict(metrics.get("timings", {}))
+        metrics["timings"]["report"] = time.perf_counter() - started
+        from rvegen.io import write_json
+
+        write_json(staging / "metrics.json", metrics)
+        folder.commit("report", staging, "done", {"seconds": metrics["timings"]["report"]})
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    return out / "report.html"
+
+
+def _render(out: Path, staging: Path, metrics: dict, packing: Any, mesh_report: dict | None) -> str:
+    """The page, with its figures drawn into ``staging/figures``."""
+    figures = staging / "figures"
     figures.mkdir(exist_ok=True)
     warnings: list[str] = []
     if not metrics.get("certificate", {}).get("ok", True):
@@ -216,12 +281,11 @@ def build_report(out: str | os.PathLike) -> Path:
         sections = [_optimized_section(figures, metrics, packing, warnings)]
     else:
         sections = [_packing_section(out, figures, metrics, packing)]
-    mesh_json = out / "mesh.json"
     if metrics.get("mesh_error"):
         warnings.append("the mesh stage failed: " + metrics["mesh_error"])
         sections.append("<h2>Mesh</h2><p>The mesh stage failed; see the warning above.</p>")
-    elif mesh_json.is_file():
-        sections.append(_mesh_section(out, figures, json.loads(mesh_json.read_text()), warnings))
+    elif mesh_report is not None:
+        sections.append(_mesh_section(out, figures, mesh_report, warnings))
     timings = _table([(stage, _num(f"timings.{stage}", seconds) + " s")
                       for stage, seconds in metrics.get("timings", {}).items()])
     run = _table([("seed", _num("seed", metrics["seed"])),
@@ -238,4 +302,4 @@ def build_report(out: str | os.PathLike) -> Path:
             f"<style>{_STYLE}</style></head><body><h1>rvegen report</h1>"
             f"<h2>Warnings</h2>{warn}<h2>Run</h2>{run}<h3>Time per stage</h3>{timings}"
             f"{scene_block}{''.join(sections)}</body></html>")
-    return write_text(out / "report.html", page)
+    return page

@@ -144,6 +144,7 @@ def quality_histograms(quality: dict[str, np.ndarray], phase: np.ndarray, names:
                        path: Path) -> Path:
     """Histograms of element quality per phase (SICN or scaled Jacobian)."""
     plt = _plt()
+    phase = np.rint(np.asarray(phase)).astype(int)  # MSH cell data reads back as floats
     fig, axes = plt.subplots(1, len(quality), figsize=(5.5 * len(quality), 4))
     axes = np.atleast_1d(axes)
     for ax, (name, values) in zip(axes, quality.items()):

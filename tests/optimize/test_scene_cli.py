@@ -142,9 +142,13 @@ def test_ctrl_c_keeps_the_best_packing_so_far(tmp_path):
     time.sleep(2.0)  # inside an IPOPT round by now
     proc.send_signal(signal.SIGINT)
     stdout, stderr = proc.communicate(timeout=60)
-    assert proc.returncode == 0, stderr
+    assert proc.returncode == 130, stderr  # Ctrl-C: exit 130, the best kept with its metrics
+    assert "Traceback" not in stderr and "interrupted" in stderr
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["solver_status"] == "interrupted" and metrics["certificate"]["ok"]
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["state"] == "complete" and manifest["stages"]["pack"]["status"] == "interrupted"
+    assert sorted(manifest["files"]) == ["metrics.json", "packing.npz"]
     packing = load_packing(out / "packing.npz")
     assert packing.n == 100
     assert float(packing.extras["box_volume"]) == pytest.approx(metrics["box_volume"])
