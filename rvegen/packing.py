@@ -1,6 +1,6 @@
 """The packed layout every stage hands on: :class:`Packing` and ``packing.npz``.
 
-The file layout is a public contract (``DESIGN.md``):
+The file layout is a public contract (``docs/formats.md``):
 
 =============  ===========  ==================================================
 key            shape        meaning
@@ -36,6 +36,9 @@ __all__ = ["Packing", "SPHERE", "ELLIPSOID", "TRUNCATED_CONE", "load_packing", "
 SPHERE = 0
 ELLIPSOID = 1
 TRUNCATED_CONE = 2
+
+#: the largest coordinate or size accepted: distances squared stay finite in double precision
+_LARGEST = 1e100
 
 _REQUIRED = ("box", "periodic", "kind", "center", "rotation", "dims", "phase")
 
@@ -226,6 +229,10 @@ def load_packing(path: str | os.PathLike) -> Packing:
     for key in ("box", "center", "rotation", "dims"):
         if not np.all(np.isfinite(arrays[key])):
             raise InputError(f"packing key '{key}': expected finite numbers, found NaN or inf")
+        if arrays[key].size and float(np.max(np.abs(arrays[key]))) > _LARGEST:
+            raise InputError(f"packing key '{key}': expected magnitudes below {_LARGEST:g} "
+                             "(their squares must stay finite), found "
+                             f"{float(np.max(np.abs(arrays[key]))):g}")
     if not np.all(arrays["box"][1] > arrays["box"][0]):
         raise InputError("packing key 'box': expected the lower corner then the upper corner, "
                          f"with positive edges; got {arrays['box'].tolist()}")

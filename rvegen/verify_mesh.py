@@ -197,6 +197,38 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     return certificate
 
 
+def _check_report(report: Any, where: Path) -> None:
+    """The entries of ``mesh.json`` the mesh check reads, each of the type it needs."""
+    def bad(entry: str, expected: str) -> InputError:
+        got = report.get(entry) if isinstance(report, dict) else report
+        return InputError(f"'{where}': entry '{entry}' expected {expected}, got {str(got)[:60]!r}")
+
+    if not isinstance(report, dict):
+        raise bad("(top)", "a JSON object")
+    box = report.get("box")
+    try:
+        corners = np.asarray(box, dtype=np.float64)
+    except (TypeError, ValueError):
+        corners = np.zeros(0)
+    if corners.shape != (2, 3) or not np.all(np.isfinite(corners)) or not np.all(
+            corners[1] > corners[0]):
+        raise bad("box", "the lower and upper corners [[x, y, z], [x, y, z]]")
+    periodic = report.get("periodic")
+    if not (isinstance(periodic, list) and len(periodic) == 3
+            and all(isinstance(v, bool) for v in periodic)):
+        raise bad("periodic", "three booleans")
+    tolerance = report.get("volume_tolerance")
+    if isinstance(tolerance, bool) or not isinstance(tolerance, (int, float)) or not tolerance > 0:
+        raise bad("volume_tolerance", "a positive number")
+    volumes = report.get("expected_phase_volumes")
+    if volumes is not None and not (isinstance(volumes, dict) and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in volumes.values())):
+        raise bad("expected_phase_volumes", "a table of phase volumes")
+    names = report.get("phase_names")
+    if names is not None and not (isinstance(names, list) and all(isinstance(v, str) for v in names)):
+        raise bad("phase_names", "a list of names")
+
+
 def certify_mesh_file(path: str | Path, report: dict[str, Any] | None = None,
                       volume_tolerance: float | None = None) -> Certificate:
     """Certify a mesh file; the box, periodicity and exact volumes come from ``mesh.json``."""
@@ -212,9 +244,7 @@ def certify_mesh_file(path: str | Path, report: dict[str, Any] | None = None,
             report = json.loads(report_path.read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError) as exc:
             raise InputError(f"'{report_path}' is not readable JSON ({exc})") from exc
-        needed = [k for k in ("box", "periodic", "volume_tolerance") if k not in report]
-        if needed:
-            raise InputError(f"'{report_path}': missing entries {needed}")
+        _check_report(report, report_path)
     try:
         mesh = meshio.read(path)
     except Exception as exc:  # meshio raises many kinds

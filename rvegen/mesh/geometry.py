@@ -5,7 +5,7 @@ affine map; a truncated cone; with ``contacts = "neck"`` a grown sphere cut flat
 on the radical plane of each neck). On each periodic axis, a solid that crosses the box is repeated
 at its periodic images. One boolean fragment with the box makes all interfaces
 shared; what lies outside the box is removed. Physical groups follow
-``DESIGN.md``: ``matrix`` (phase 0), one volume group per population, and the
+``docs/formats.md``: ``matrix`` (phase 0), one volume group per population, and the
 box faces ``xmin`` ... ``zmax``.
 """
 

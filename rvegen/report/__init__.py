@@ -253,7 +253,7 @@ def build_report(out: str | os.PathLike, *, folder: Any = None,
     try:
         try:
             page = _render(out, staging, metrics, packing, mesh_report)
-        except (KeyError, TypeError, IndexError) as exc:
+        except (KeyError, TypeError, IndexError, AttributeError, ValueError) as exc:
             raise InputError(f"'{out}': metrics.json or mesh.json lacks an entry the report "
                              f"needs ({type(exc).__name__}: {exc})") from exc
         write_text(staging / "report.html", page)

@@ -108,7 +108,7 @@ def test_run_and_check_an_optimised_packing(tmp_path, capsys):
     assert metrics["box_volume"] == pytest.approx(float(np.prod(packing.box[1])))
     assert metrics["solver_status"] in ("done", "time limit")
     assert metrics["packing_density"] == pytest.approx(metrics["generator"]["density"])
-    # DESIGN's metrics.json keys hold for optimised packings too
+    # the metrics.json keys of docs/formats.md hold for optimised packings too
     for key in ("n_particles", "packing_density", "mean_coordination", "coordination_histogram", "box",
                 "timings", "seed"):
         assert key in metrics, key
