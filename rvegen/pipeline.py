@@ -197,7 +197,18 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
     if packing.n == 0:
         raise StageError("the packing holds no particles: nothing to mesh")
     started = time.perf_counter()
-    result = interruptible(mesh, packing, spec, names, progress)
+    phase = ["starting"]
+
+    def said(text: str) -> None:
+        phase[0] = text
+        if progress is not None:
+            progress(text)
+
+    def still(seconds: float) -> None:
+        if progress is not None:
+            progress(f"still meshing ({phase[0]}), {seconds:.0f} s so far")
+
+    result = interruptible(mesh, packing, spec, names, said, heartbeat=still)
     clock = time.perf_counter()
     report = result.report
     report.update(record or {})
@@ -246,7 +257,8 @@ def scene_record(scene: Scene, overrides: list[str] | None = None) -> dict[str, 
         record["path"] = str(scene.source)
         try:
             record["sha256"] = sha256(Path(scene.source))
-        except OSError:
+            record["text"] = Path(scene.source).read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError):
             pass
     return record
 

@@ -20,19 +20,50 @@ def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress display")
 
 
+#: seconds between two progress lines off a terminal (batch logs)
+LOG_EVERY = 30.0
+
+
+class _Log:
+    """One line on stderr now and then, for a log file rather than a terminal."""
+
+    def __init__(self, every: float = LOG_EVERY):
+        import time
+
+        self.started = self.last = time.perf_counter()
+        self.every = every
+
+    def __call__(self, text: str, force: bool = False) -> None:
+        import time
+
+        now = time.perf_counter()
+        if force or now - self.last >= self.every:
+            self.last = now
+            print(f"  [{now - self.started:7.1f} s] {text}", file=sys.stderr, flush=True)
+
+
 class Progress:
-    """A deposition progress bar on a terminal (tqdm); silent otherwise or with --quiet."""
+    """A deposition progress bar on a terminal (tqdm); off a terminal a line every 30 s;
+    silent with --quiet."""
 
     def __init__(self, quiet: bool, label: str = "placed"):
         self.bar = None
+        self.log: _Log | None = None
         if not quiet and sys.stderr.isatty():
             from tqdm import tqdm
 
             self.bar = tqdm(desc=label, unit=" spheres", file=sys.stderr, leave=False)
+        elif not quiet:
+            self.log = _Log()
 
     def callback(self) -> Callable[[int, int], None] | None:
         """The function the generator calls after each batch (None when silent)."""
-        bar = self.bar
+        bar, log = self.bar, self.log
+        if log is not None:
+            def line(placed: int, rejected_in_a_row: int) -> None:
+                log(f"pack: {placed} spheres placed")
+
+            return line
         if bar is None:
             return None
 
@@ -53,14 +84,23 @@ class StartProgress:
 
     def __init__(self, quiet: bool, starts: int):
         self.bar = None
+        self.log: _Log | None = None
         if not quiet and sys.stderr.isatty():
             from tqdm import tqdm
 
             self.bar = tqdm(desc="optimise", total=starts, unit=" starts", file=sys.stderr, leave=False)
+        elif not quiet:
+            self.log = _Log()
 
     def callback(self) -> Callable[[int, int, float | None, str], None] | None:
         """The function the optimiser calls as each start begins (None when silent)."""
-        bar = self.bar
+        bar, log = self.bar, self.log
+        if log is not None:
+            def line(start: int, starts: int, best: float | None, name: str) -> None:
+                shown = "-" if best is None else f"{best:.6g}"
+                log(f"optimise: start {start + 1} of {starts} ({name}), best volume {shown}")
+
+            return line
         if bar is None:
             return None
 
@@ -77,8 +117,8 @@ class StartProgress:
 
 
 def stage_printer(quiet: bool) -> Callable[[str], None] | None:
-    """Print each meshing phase on a terminal's stderr; None when quiet or not a terminal."""
-    if quiet or not sys.stderr.isatty():
+    """Print each meshing phase on stderr (a terminal or a log: they are few); None when quiet."""
+    if quiet:
         return None
     started = __import__("time").perf_counter()
 

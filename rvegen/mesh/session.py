@@ -43,12 +43,15 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
         gmsh.finalize()
 
 
-def interruptible(function: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+def interruptible(function: Callable[..., T], *args: Any,
+                  heartbeat: Callable[[float], None] | None = None, every: float = 60.0,
+                  **kwargs: Any) -> T:
     """``function(*args, **kwargs)`` in a worker thread; the main thread stays able to take signals.
 
     Returns its result or raises its exception. A KeyboardInterrupt (Ctrl-C,
     or SIGTERM as :class:`rvegen.errors.Terminated`) in the main thread is
     raised at once; the worker is left to run out (:func:`abandoned`).
+    ``heartbeat(seconds)`` is called every ``every`` seconds while it runs.
     """
     if threading.current_thread() is not threading.main_thread():
         return function(*args, **kwargs)
@@ -65,9 +68,15 @@ def interruptible(function: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
     worker = threading.Thread(target=work, name="rvegen-gmsh", daemon=True)
     worker.start()
+    import time
+
+    started = last = time.perf_counter()
     try:
         while worker.is_alive():
             worker.join(0.2)
+            if heartbeat is not None and time.perf_counter() - last >= every:
+                last = time.perf_counter()
+                heartbeat(last - started)
             for number, handler in handlers.items():  # gmsh installs its own at initialise
                 if handler is not None:
                     signal.signal(number, handler)

@@ -1,10 +1,13 @@
 """``report.html``: the run a person would rather look at than read.
 
 Built from what the pipeline wrote (``metrics.json``, ``packing.npz``, and
-when present ``mesh.json`` and a mesh file), rendered offscreen; one HTML file
-with its PNGs beside it in ``figures/``, no JavaScript, no network. Every
-number shown carries ``data-key`` naming its entry in ``metrics.json`` (or
-``mesh.json`` for keys under ``mesh.``), so the two are checked equal.
+when present ``mesh.json`` and a mesh file), rendered offscreen (EGL when there
+is no display, so no X warnings). One HTML file, its images embedded (it can be
+mailed alone; the PNGs are also kept in ``figures/``), no JavaScript, no
+network. A verdict line opens it; numbers are rounded to what they mean, with
+units. Every number shown carries ``data-key`` naming its entry in
+``metrics.json`` (or ``mesh.json`` for keys under ``mesh.``) and ``data-value``
+holding it in full, so the two are checked equal.
 """
 
 from __future__ import annotations
@@ -26,9 +29,29 @@ __all__ = ["build_report"]
 QUALITY_THRESHOLD = 0.1
 
 
-def _num(key: str, value: Any, digits: int = 6) -> str:
-    text = f"{value:.{digits}g}" if isinstance(value, float) else str(value)
-    return f'<span class="n" data-key="{html.escape(key)}">{text}</span>'
+def _num(key: str, value: Any, digits: int = 4, unit: str = "") -> str:
+    """A number rounded to ``digits`` significant digits, with its entry and full value."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+        return html.escape(str(value))
+    if isinstance(value, (float, np.floating)):
+        number = float(value)
+        text = f"{number:.{digits}g}" if abs(number) >= 1e-3 or number == 0 else f"{number:.2e}"
+    else:
+        text = f"{value:,}".replace(",", "\u2009")  # thin spaces between thousands
+    full = repr(float(value)) if isinstance(value, (float, np.floating)) else str(value)
+    return (f'<span class="n" data-key="{html.escape(key)}" data-value="{full}">{text}</span>'
+            + (f"&nbsp;{unit}" if unit else ""))
+
+
+def _seconds(key: str, value: Any) -> str:
+    """A duration: 0.77 s, 12.3 s, 4 min 05 s."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return html.escape(str(value))
+    if value >= 60:
+        text = f"{int(value // 60)} min {int(value % 60):02d} s"
+    else:
+        text = f"{value:.2g} s" if value < 1 else f"{value:.3g} s"
+    return f'<span class="t" data-key="{html.escape(key)}" data-value="{float(value)!r}">{text}</span>'
 
 
 def _table(rows: list[tuple[str, str]]) -> str:
@@ -36,9 +59,14 @@ def _table(rows: list[tuple[str, str]]) -> str:
     return f"<table>{body}</table>"
 
 
-def _figure(name: str, caption: str) -> str:
-    return (f'<figure><img src="figures/{name}" alt="{html.escape(caption)}">'
+def _figure(name: str, caption: str, wide: bool = False) -> str:
+    cls = ' class="wide"' if wide else ""
+    return (f'<figure{cls}><img src="figures/{name}" alt="{html.escape(caption)}">'
             f"<figcaption>{html.escape(caption)}</figcaption></figure>")
+
+
+def _grid(*figures: str) -> str:
+    return '<div class="grid">' + "".join(figures) + "</div>"
 
 
 def _layout_views(packing: Any, figures: Path) -> None:
@@ -65,7 +93,7 @@ def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: lis
             ("contact tolerance", _num("contact_tolerance", metrics["contact_tolerance"])),
             ("solver status", html.escape(str(metrics.get("solver_status")))),
             ("best start", _num("generator.best_start", generator.get("best_start"))),
-            ("optimiser time", _num("generator.seconds", generator.get("seconds")) + " s")]
+            ("optimiser time", _seconds("generator.seconds", generator.get("seconds")))]
     for name, count in metrics.get("count_by_population", {}).items():
         rows.append((f"count, {name}", _num(f"count_by_population.{name}", count)))
     cert = metrics.get("certificate", {})
@@ -74,12 +102,15 @@ def _optimized_section(figures: Path, metrics: dict, packing: Any, warnings: lis
         warnings.append(f"the optimiser stopped early ({metrics.get('solver_status')}); the packing "
                         "is the best certified one found by then")
     starts = generator.get("starts", [])
-    table = _table([(f"{s['name']}", f"{s['start_volume']:.6g} &rarr; {s.get('end_volume', float('nan')):.6g}"
+    table = _table([(f"{s['name']}", f"{s['start_volume']:.5g} &rarr; {s.get('end_volume', float('nan')):.5g}"
                      f" ({s['rounds']} rounds, {s['iterations']} iterations)") for s in starts])
     return ("<h2>Packing</h2>" + _table(rows)
-            + _figure("packing_3d.png", "the optimised layout and its container, coloured by population")
-            + "".join(_figure(f"packing_{p}.png", f"view onto the {p} plane") for p in ("xz", "yz", "xy"))
-            + _figure("solver_history.png", "container volume against time and iterations, per start")
+            + _grid(_figure("packing_3d.png", "the optimised layout and its container, coloured by "
+                            "population"),
+                    *(_figure(f"packing_{p}.png", f"view onto the {p} plane")
+                      for p in ("xz", "yz", "xy")),
+                    _figure("solver_history.png", "container volume against time and iterations, "
+                            "per start", wide=True))
             + "<h3>Starts</h3>" + table)
 
 
@@ -102,13 +133,13 @@ def _packing_section(out: Path, figures: Path, metrics: dict, packing: Any) -> s
     cert = metrics.get("certificate", {})
     rows.append(("certificate", "PASS" if cert.get("ok") else "FAIL"))
     return ("<h2>Packing</h2>" + _table(rows)
-            + _figure("packing_3d.png", "the packing, coloured by population")
-            + "".join(_figure(f"packing_{p}.png", f"view onto the {p} plane")
-                      for p in ("xz", "yz", "xy"))
-            + _figure("cross_section.png", "cross-section at mid-y, from the exact geometry")
-            + _figure("coordination.png", "coordination numbers per population")
-            + _figure("pair_distribution.png", "pair distribution functions")
-            + _figure("density_profile.png", "solid fraction along z"))
+            + _grid(_figure("packing_3d.png", "the packing, coloured by population"),
+                    *(_figure(f"packing_{p}.png", f"view onto the {p} plane")
+                      for p in ("xz", "yz", "xy")),
+                    _figure("cross_section.png", "cross-section at mid-y, from the exact geometry"),
+                    _figure("coordination.png", "coordination numbers per population"),
+                    _figure("pair_distribution.png", "pair distribution functions", wide=True),
+                    _figure("density_profile.png", "solid fraction along z")))
 
 
 def _mesh_file(out: Path) -> Path | None:
@@ -170,10 +201,11 @@ def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -
                                          figures / "worst_elements.png")
     located = ", ".join("(" + ", ".join(f"{v:.3g}" for v in c) + ")" for c in worst[:5])
     return (body + "<h3>Certificate</h3>" + _table(checks)
-            + _figure("mesh_clip.png", "mesh clipped at mid-y, coloured by phase")
-            + _figure("quality.png", "element quality per phase")
-            + _figure("worst_elements.png", "the 20 worst elements (red); first at "
-                      + located.split("), ")[0] + ")")
+            + _grid(_figure("mesh_clip.png", "mesh clipped at mid-y, coloured by phase"),
+                    _figure("quality.png", "element quality per phase"),
+                    _figure("worst_elements.png", "left: where the 20 worst elements are in the "
+                            "RVE (red); right: the worst one (red) among its neighbours, coloured "
+                            "by phase; first at " + located.split("), ")[0] + ")", wide=True))
             + f"<p>Worst elements at: {html.escape(located)}</p>")
 
 
@@ -189,12 +221,19 @@ def _versions() -> str:
     return ", ".join(found)
 
 
-_STYLE = """body{font-family:sans-serif;max-width:1100px;margin:2em auto;color:#222}
-table{border-collapse:collapse;margin:1em 0}th,td{border:1px solid #ccc;padding:3px 8px;
-text-align:left}th{background:#f3f3f3;font-weight:normal}figure{display:inline-block;
-margin:0.5em;vertical-align:top}img{max-width:520px;border:1px solid #ddd}
-.warn{background:#fff3cd;border:1px solid #e0c060;padding:0.5em 1em}pre{background:#f6f6f6;
-padding:0.8em;overflow:auto}"""
+_STYLE = """body{font-family:system-ui,sans-serif;max-width:1200px;margin:1.5em auto;padding:0 1em;
+color:#222;line-height:1.4}h1{margin-bottom:0.2em}
+table{border-collapse:collapse;margin:0.8em 0}th,td{border:1px solid #ddd;padding:3px 10px;
+text-align:left}th{background:#f5f5f5;font-weight:normal}td .n,td .t{font-variant-numeric:tabular-nums}
+.grid{display:grid;grid-template-columns:repeat(auto-fill,minmax(360px,1fr));gap:14px;margin:1em 0;
+align-items:start}
+figure{margin:0;background:#fafafa;border:1px solid #e3e3e3;padding:6px}
+figure.wide{grid-column:1/-1}img{width:100%;height:auto;display:block}
+figcaption{font-size:0.9em;color:#555;margin-top:4px}
+.verdict{font-size:1.15em;padding:0.6em 1em;border-radius:4px;margin:0.5em 0 1em}
+.verdict.ok{background:#e8f5e9;border:1px solid #8bc34a}.verdict.bad{background:#fdecea;
+border:1px solid #e57373}.warn{background:#fff3cd;border:1px solid #e0c060;padding:0.5em 1em}
+pre{background:#f6f6f6;padding:0.8em;overflow:auto}"""
 
 
 def _read_json(path: Path) -> dict:
@@ -246,20 +285,19 @@ def build_report(out: str | os.PathLike, *, folder: Any = None,
         if not metrics_path.is_file():
             raise InputError(f"'{metrics_path}' not found: run 'rvegen pack' or 'rvegen run' first")
         metrics = _read_json(metrics_path)
+    metrics = json.loads(json.dumps(metrics))  # a copy: the report adds its own time
     packing = load_packing(out / "packing.npz")
     mesh_json = out / "mesh.json"
     mesh_report = _read_json(mesh_json) if mesh_json.is_file() else None
     staging = folder.staging("report")
     try:
         try:
-            page = _render(out, staging, metrics, packing, mesh_report)
+            page = _render(out, staging, metrics, packing, mesh_report, started,
+                           folder.manifest)
         except (KeyError, TypeError, IndexError, AttributeError, ValueError) as exc:
             raise InputError(f"'{out}': metrics.json or mesh.json lacks an entry the report "
                              f"needs ({type(exc).__name__}: {exc})") from exc
         write_text(staging / "report.html", page)
-        metrics = dict(metrics)
-        metrics["timings"] = dict(metrics.get("timings", {}))
-        metrics["timings"]["report"] = time.perf_counter() - started
         from rvegen.io import write_json
 
         write_json(staging / "metrics.json", metrics)
@@ -269,8 +307,90 @@ def build_report(out: str | os.PathLike, *, folder: Any = None,
     return out / "report.html"
 
 
-def _render(out: Path, staging: Path, metrics: dict, packing: Any, mesh_report: dict | None) -> str:
-    """The page, with its figures drawn into ``staging/figures``."""
+def _toml_value(value: Any) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (int, float)):
+        return repr(value)
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    return json.dumps(str(value))
+
+
+def as_toml(tables: dict[str, Any]) -> str:
+    """Scene tables (as ``tomllib`` reads them) written back as TOML."""
+    lines: list[str] = []
+    for name, body in tables.items():
+        items = body if isinstance(body, list) else [body]
+        for item in items:
+            if not isinstance(item, dict):
+                lines.append(f"{name} = {_toml_value(body)}")
+                break
+            lines.append(f"[[{name}]]" if isinstance(body, list) else f"[{name}]")
+            lines += [f"{key} = {_toml_value(value)}" for key, value in item.items()]
+            lines.append("")
+    return "\n".join(lines).rstrip() + "\n"
+
+
+def _scene_block(metrics: dict, manifest: dict | None) -> str:
+    """The scene as the user wrote it (its file's text, then the overrides), else as TOML."""
+    record = (manifest or {}).get("scene") or {}
+    text = record.get("text")
+    if not text:
+        tables = metrics.get("scene")
+        if not tables:
+            return ""
+        text = as_toml(tables)
+    overrides = record.get("overrides") or []
+    where = f" ({html.escape(str(record['path']))})" if record.get("path") else ""
+    extra = ("<p>with " + ", ".join(f"<code>--set {html.escape(o)}</code>" for o in overrides)
+             + "</p>") if overrides else ""
+    return f"<h3>Scene{where}</h3><pre>{html.escape(text)}</pre>{extra}"
+
+
+def _verdict(metrics: dict, mesh_report: dict | None, warnings: list[str]) -> str:
+    """One line: particles, density, elements, certificates, warnings."""
+    parts = [f"{metrics.get('n_particles', '?')} particles",
+             f"density {metrics.get('packing_density', float('nan')):.3f}"]
+    cert = metrics.get("certificate", {}).get("ok")
+    parts.append("packing certified" if cert else "packing certificate FAILED")
+    if mesh_report is not None:
+        parts.append(f"{mesh_report.get('n_elements', 0):,} elements".replace(",", "\u2009"))
+        mesh_ok = (mesh_report.get("certificate") or {}).get("ok")
+        parts.append("mesh certified" if mesh_ok else "mesh certificate FAILED")
+    elif metrics.get("mesh_error"):
+        parts.append("mesh FAILED")
+    parts.append(f"{len(warnings)} warning{'s' if len(warnings) != 1 else ''}"
+                 if warnings else "no warnings")
+    ok = cert and (mesh_report is None or (mesh_report.get("certificate") or {}).get("ok")) \
+        and not metrics.get("mesh_error")
+    return (f'<p class="verdict {"ok" if ok else "bad"}">' + html.escape(" · ".join(parts))
+            + "</p>")
+
+
+def _embed_images(page: str, staging: Path) -> str:
+    """Each ``figures/NAME.png`` as a data URI, so the HTML file stands alone."""
+    import base64
+    import re
+
+    def inline(match: Any) -> str:
+        path = staging / "figures" / match.group(1)
+        if not path.is_file():
+            return match.group(0)
+        data = base64.b64encode(path.read_bytes()).decode("ascii")
+        return f'src="data:image/png;base64,{data}" data-file="figures/{match.group(1)}"'
+
+    return re.sub(r'src="figures/([^"]+\.png)"', inline, page)
+
+
+def _render(out: Path, staging: Path, metrics: dict, packing: Any, mesh_report: dict | None,
+            started: float | None = None, manifest: dict | None = None) -> str:
+    """The page, with its figures drawn into ``staging/figures`` and embedded."""
+    started = time.perf_counter() if started is None else started
     figures = staging / "figures"
     figures.mkdir(exist_ok=True)
     warnings: list[str] = []
@@ -285,21 +405,24 @@ def _render(out: Path, staging: Path, metrics: dict, packing: Any, mesh_report: 
         warnings.append("the mesh stage failed: " + metrics["mesh_error"])
         sections.append("<h2>Mesh</h2><p>The mesh stage failed; see the warning above.</p>")
     elif mesh_report is not None:
+        warnings.extend(str(w) for w in mesh_report.get("warnings", []))
         sections.append(_mesh_section(out, figures, mesh_report, warnings))
-    timings = _table([(stage, _num(f"timings.{stage}", seconds) + " s")
-                      for stage, seconds in metrics.get("timings", {}).items()])
+    timings = dict(metrics.get("timings", {}))
+    timings["report"] = time.perf_counter() - started  # this stage, figures included
+    metrics.setdefault("timings", {})["report"] = timings["report"]
+    timing_table = _table([(stage, _seconds(f"timings.{stage}", seconds))
+                           for stage, seconds in timings.items()])
     run = _table([("seed", _num("seed", metrics["seed"])),
                   ("method", html.escape(str(metrics.get("method")))),
                   ("rvegen", html.escape(str(metrics.get("rvegen_version")))),
                   ("libraries", html.escape(_versions())),
                   ("populations", html.escape(", ".join(metrics.get("populations", []))))])
-    scene = metrics.get("scene")
-    scene_block = (f"<h3>Scene</h3><pre>{html.escape(json.dumps(scene, indent=1))}</pre>"
-                   if scene else "")
-    warn = ("".join(f'<p class="warn">{html.escape(w)}</p>' for w in warnings)
-            if warnings else "<p>No warnings.</p>")
+    warn = ("<h2>Warnings</h2>" + "".join(f'<p class="warn">{html.escape(w)}</p>'
+                                          for w in warnings)) if warnings else ""
     page = (f"<!doctype html><html><head><meta charset='utf-8'><title>rvegen report</title>"
+            f"<meta name='viewport' content='width=device-width, initial-scale=1'>"
             f"<style>{_STYLE}</style></head><body><h1>rvegen report</h1>"
-            f"<h2>Warnings</h2>{warn}<h2>Run</h2>{run}<h3>Time per stage</h3>{timings}"
-            f"{scene_block}{''.join(sections)}</body></html>")
-    return page
+            f"{_verdict(metrics, mesh_report, warnings)}{warn}{''.join(sections)}"
+            f"<h2>Run</h2>{run}<h3>Time per stage</h3>{timing_table}"
+            f"{_scene_block(metrics, manifest)}</body></html>")
+    return _embed_images(page, staging)

@@ -14,7 +14,16 @@ __all__ = ["packing_view", "tetra_grid", "mesh_clip_view", "worst_elements_view"
 _COLOURS = ["#4c72b0", "#dd8452", "#55a868", "#c44e52", "#8172b3", "#937860"]
 
 
+def _headless() -> None:
+    """Without a display, render through EGL: VTK would try X first and warn on stderr."""
+    import os
+
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+
 def _plotter(size: tuple[int, int]) -> Any:
+    _headless()
     import pyvista as pv
 
     plotter = pv.Plotter(off_screen=True, window_size=list(size))
@@ -122,27 +131,47 @@ def mesh_clip_view(grid: Any, box: np.ndarray, path: Path, size: tuple[int, int]
 
 
 def worst_elements_view(grid: Any, quality: np.ndarray, path: Path, count: int = 20,
-                        size: tuple[int, int] = (600, 600)) -> tuple[Path, np.ndarray]:
-    """A close-up of the worst element (red), the other worst ones near it (pink), and
-    their neighbourhood; returns the path and the centres of the ``count`` worst elements."""
+                        size: tuple[int, int] = (1200, 560)) -> tuple[Path, np.ndarray]:
+    """Where the worst elements are, and a close-up of the worst one.
+
+    Left: the RVE's box, its particles' surfaces (translucent, by phase) and the
+    ``count`` worst elements as red markers. Right: the worst element (red) and
+    the elements around it, coloured by phase, edges drawn. Returns the path and
+    the centres of the ``count`` worst elements.
+    """
     import pyvista as pv
 
+    _headless()
     worst = np.argsort(quality)[:count]
     centres = grid.cell_centers().points
     focus = centres[worst[0]]
     reach = 4.0 * float(np.max(np.ptp(grid.extract_cells(worst[:1]).points, axis=0)) + 1e-12)
     near = np.flatnonzero(np.linalg.norm(centres - focus, axis=1) < reach)
-    plotter = _plotter(size)
-    context = grid.extract_cells(near)
-    plotter.add_mesh(context, color="#cccccc", opacity=0.25, show_edges=True)
-    plotter.add_mesh(grid.extract_cells(worst[:1]), color="#d62728", show_edges=True)
-    others = worst[1:][np.linalg.norm(centres[worst[1:]] - focus, axis=1) < reach]
-    if others.size:
-        plotter.add_mesh(grid.extract_cells(others), color="#ff9896", show_edges=True)
-    plotter.add_mesh(pv.PolyData(focus[None, :]), color="black", point_size=8,
+    phases = max(2, int(np.max(grid.cell_data["phase"])) + 1)
+    bounds = np.array(grid.bounds).reshape(3, 2).T
+    plotter = pv.Plotter(off_screen=True, window_size=list(size), shape=(1, 2), border=False)
+    plotter.set_background("white")  # type: ignore[arg-type]
+    plotter.subplot(0, 0)
+    solid = grid.threshold(0.5, scalars="phase")
+    if solid.n_cells:
+        surface = solid.extract_surface(algorithm="dataset_surface")
+        plotter.add_mesh(surface, scalars="phase", cmap=_COLOURS[:phases], clim=[0, phases - 1],
+                         opacity=0.25, show_scalar_bar=False)
+    plotter.add_mesh(_box_outline(bounds), color="black", line_width=2)
+    plotter.add_mesh(pv.PolyData(centres[worst]), color="#d62728", point_size=12,
                      render_points_as_spheres=True)
+    plotter.add_text(f"the {len(worst)} worst elements", font_size=10, color="black")
     plotter.camera_position = "iso"
-    plotter.reset_camera(bounds=context.bounds)
+    plotter.subplot(0, 1)
+    context = grid.extract_cells(near)
+    plotter.add_mesh(context, scalars="phase", cmap=_COLOURS[:phases], clim=[0, phases - 1],
+                     opacity=0.35, show_edges=True, edge_color="#555555", show_scalar_bar=False)
+    plotter.add_mesh(grid.extract_cells(worst[:1]), color="#d62728", show_edges=True,
+                     line_width=2)
+    plotter.add_text(f"the worst (quality {quality[worst[0]]:.3g}) and its neighbours",
+                     font_size=10, color="black")
+    plotter.camera_position = "iso"
+    plotter.reset_camera(bounds=context.bounds)  # type: ignore[call-arg]
     plotter.screenshot(str(path))
     plotter.close()
     return path, centres[worst]

@@ -20,7 +20,9 @@ def run(kind, dims, **options):
         c = certify_bodies(to_packing(bodies, layout, phase, ["all"]))
         return c.ok, "; ".join(c.failures)
 
-    defaults = dict(starts=2, time_limit=20.0, seed=0)
+    # no time limit in effect (a run ends when its starts are done), so that what a test
+    # asserts never depends on the machine's speed
+    defaults = dict(starts=2, seed=0)
     defaults.update(options)
     extra = defaults.pop("extra", None)
     opts = Options(**defaults)
@@ -52,7 +54,7 @@ def test_unit_spheres_in_the_smallest_cube(n, side, starts):
     (TRUNCATED_CONE, [1.2, 1.0, 3.0], 2.4 * 2.4 * 3.0),
 ])
 def test_one_object_gets_its_own_smallest_box(kind, dims, volume):
-    bodies, result, phase = run([kind], [dims], starts=2, time_limit=10.0)
+    bodies, result, phase = run([kind], [dims], starts=2)
     best = check(bodies, result, phase)
     # smoothing holds a base up to r * eps short of a face: 2 r eps on the height
     slack = 1.0 + 3 * 1e-2 * (max(dims) if kind == TRUNCATED_CONE else 1e-4)
@@ -60,14 +62,14 @@ def test_one_object_gets_its_own_smallest_box(kind, dims, volume):
 
 
 def test_two_identical_spheroids_lie_side_by_side():
-    bodies, result, phase = run([ELLIPSOID] * 2, [[5, 3, 3]] * 2, starts=2, time_limit=10.0)
+    bodies, result, phase = run([ELLIPSOID] * 2, [[5, 3, 3]] * 2, starts=2)
     best = check(bodies, result, phase)
     assert best.volume == pytest.approx(10 * 6 * 12, rel=1e-4)
 
 
 def test_two_cones_stacked_base_to_base_end_certified():
     # the disc support is not smooth where the plane is parallel to a base
-    bodies, result, phase = run([TRUNCATED_CONE] * 2, [[1.0, 0.5, 2.0]] * 2, starts=2, time_limit=10.0)
+    bodies, result, phase = run([TRUNCATED_CONE] * 2, [[1.0, 0.5, 2.0]] * 2, starts=2)
     best = check(bodies, result, phase)
     assert best.volume <= 2.0 * 2.0 * 4.0 * 1.05  # no worse than two stacked bounding boxes
 
@@ -78,7 +80,7 @@ def test_two_cones_stacked_base_to_base_end_certified():
     (TRUNCATED_CONE, [[0.8, 1e-6, 2.0]] * 6),    # a tip radius near zero
 ])
 def test_hard_shapes_finish_certified(kind, dims):
-    bodies, result, phase = run([kind] * len(dims), dims, starts=2, time_limit=8.0)
+    bodies, result, phase = run([kind] * len(dims), dims, starts=2)
     best = check(bodies, result, phase)
     assert best.volume <= result.starts[result.best_start]["start_volume"]
 
@@ -86,7 +88,7 @@ def test_hard_shapes_finish_certified(kind, dims):
 def test_one_large_ellipsoid_among_spheres_twenty_times_smaller():
     kind = [ELLIPSOID] + [SPHERE] * 12
     dims = [[4.0, 4.0, 2.0]] + [[0.2, 0.2, 0.2]] * 12
-    bodies, result, phase = run(kind, dims, starts=2, time_limit=10.0)
+    bodies, result, phase = run(kind, dims, starts=2)
     check(bodies, result, phase)
 
 
@@ -94,7 +96,7 @@ def test_a_start_with_all_objects_coincident_is_refused_and_others_are_used():
     bodies = Bodies.build(np.array([ELLIPSOID] * 4), np.array([[2.0, 1.0, 1.0]] * 4), 0.1)
     rotations = bodies.internal_rotation(np.broadcast_to(np.eye(3), (4, 3, 3)))
     piled = Start(np.full((4, 3), 5.0), rotations, np.full(3, 10.0), name="piled up")
-    bodies, result, phase = run([ELLIPSOID] * 4, [[2.0, 1.0, 1.0]] * 4, starts=2, time_limit=8.0,
+    bodies, result, phase = run([ELLIPSOID] * 4, [[2.0, 1.0, 1.0]] * 4, starts=2,
                                 extra=[piled])
     check(bodies, result, phase)
     assert result.starts[0]["name"] == "piled up" and result.starts[0]["status"] == "start not certified"
@@ -103,7 +105,7 @@ def test_a_start_with_all_objects_coincident_is_refused_and_others_are_used():
 def test_never_worse_than_the_best_start_and_history_is_monotone():
     kind = [TRUNCATED_CONE] * 6
     dims = [[1.2, 1.0, 3.0]] * 2 + [[0.6, 0.5, 2.0]] * 4
-    bodies, result, phase = run(kind, dims, starts=2, time_limit=10.0)
+    bodies, result, phase = run(kind, dims, starts=2)
     best = check(bodies, result, phase)
     certified_starts = [h["volume"] for h in result.history if h["phase"] == "start" and h["certified"]]
     assert best.volume <= min(certified_starts)
@@ -116,7 +118,7 @@ def test_never_worse_than_the_best_start_and_history_is_monotone():
 
 def test_gap_is_kept_between_bodies_and_to_the_box():
     gap = 0.2
-    bodies, result, phase = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, gap=gap, starts=1, time_limit=8.0)
+    bodies, result, phase = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, gap=gap, starts=1)
     best = check(bodies, result, phase)
     # grown by half the gap, the bodies still pass the certificate (and touch nothing)
     packing = to_packing(bodies, best, phase, ["all"])
@@ -131,13 +133,13 @@ def test_gap_is_kept_between_bodies_and_to_the_box():
 
 def test_fixed_base_keeps_its_base():
     bodies, result, phase = run([ELLIPSOID] * 4, [[2.0, 1.0, 1.0]] * 4, container="base", base=(4.5, 4.5),
-                                starts=1, time_limit=8.0)
+                                starts=1)
     best = check(bodies, result, phase)
     assert best.box[:2].tolist() == [4.5, 4.5]
 
 
 def test_without_rotations_the_orientations_stay_aligned():
-    bodies, result, phase = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, rotate=False, starts=2, time_limit=8.0)
+    bodies, result, phase = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, rotate=False, starts=2)
     best = check(bodies, result, phase)
     rot = bodies.packing_rotation(best.rotations)
     assert np.allclose(np.abs(rot), np.round(np.abs(rot)), atol=1e-12)  # axis permutations only
@@ -155,15 +157,15 @@ def test_interrupt_keeps_the_best_so_far():
         if k == 1:
             raise KeyboardInterrupt
 
-    result = optimise(bodies, Options(starts=3, time_limit=20.0), certify,
+    result = optimise(bodies, Options(starts=3), certify,
                       on_best=lambda layout, entry: seen.append(layout.volume), progress=progress)
     assert result.status == "interrupted"
     assert result.best is not None and seen and result.best.volume == seen[-1]
 
 
 def test_same_seed_same_packing():
-    a = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, starts=2, time_limit=60.0, ordered=False)[1].best
-    b = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, starts=2, time_limit=60.0, ordered=False)[1].best
+    a = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, starts=2, ordered=False)[1].best
+    b = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, starts=2, ordered=False)[1].best
     assert np.array_equal(a.centers, b.centers) and np.array_equal(a.box, b.box)
 
 
