@@ -230,7 +230,7 @@ def _cases() -> list[Case]:
              (143,), signal_after=14.0, signal_number=signal.SIGTERM, timeout=60))
     add(Case("Ctrl-C during a deposition", "signals",
              lambda d: rvegen("run", str(write(d.parent / "dep.toml", SMALL_BED.format(seed=1)
-                              .replace("[8.0, 8.0, 6.0]", "[120.0, 120.0, 60.0]"))),
+                              .replace("[8.0, 8.0, 6.0]", "[200.0, 200.0, 60.0]"))),
                               "--out", str(d), "--quiet"), (130,), signal_after=12.0, timeout=90))
 
     # limits
