@@ -191,7 +191,8 @@ def _cases() -> list[Case]:
              notes="whatever the mesh stage makes of it, no file of the earlier run stays"))
     add(Case("a rerun refused by the element limit", "mixing",
              lambda d: rvegen("run", str(bed(d, 4, '["vtu"]', "")), "--out", str(d), "--quiet",
-                              "--set", "mesh.size=1e-9"), (2,), setup=prepared_bed, untouched=True,
+                              "--set", "mesh.relative_size=0.001"), (2,), setup=prepared_bed,
+             untouched=True,
              notes="refused before any work: the earlier run stays whole"))
     add(Case("check of a stale mesh", "mixing",
              lambda d: rvegen("check", str(d / "mesh.vtu")), (1, 2),

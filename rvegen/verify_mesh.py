@@ -74,13 +74,31 @@ def element_volumes(points: NDArray, cells: NDArray) -> tuple[NDArray, NDArray]:
 
 def _phase_from_sets(mesh: Any, names: list[str]) -> None:
     """Abaqus files carry phases as element sets named after them: make them cell data."""
+    from rvegen.mesh.abaqus import set_name
+
     phase = [np.full(len(mesh.cells[k].data), -1, dtype=np.int64) for k in range(len(mesh.cells))]
+    by_upper = {key.upper(): key for key in mesh.cell_sets}
     for index, name in enumerate(names):
-        for k, members in enumerate(mesh.cell_sets.get(name.replace(" ", "_"), [])):
+        key = by_upper.get(set_name(name), by_upper.get(name.replace(" ", "_").upper()))
+        for k, members in enumerate(mesh.cell_sets.get(key, []) if key else []):
             if members is not None and len(members):
                 phase[k][np.asarray(members, dtype=np.int64)] = index
     mesh.cell_data["phase"] = phase
     mesh.cell_data["particle"] = [np.full_like(p, -1) for p in phase]
+
+
+def _phase_from_physical(mesh: Any, names: list[str]) -> None:
+    """MSH 2.2 carries phases as physical groups named after them ($PhysicalNames)."""
+    tag_of = {name: int(value[0]) for name, value in mesh.field_data.items() if int(value[1]) == 3}
+    phase_of_tag = {tag_of[name]: index for index, name in enumerate(names) if name in tag_of}
+    phase, particle = [], []
+    for k, block in enumerate(mesh.cells):
+        tags = np.asarray(mesh.cell_data["gmsh:physical"][k], dtype=np.int64)
+        phase.append(np.array([phase_of_tag.get(int(t), -1) for t in tags], dtype=np.int64)
+                     if block.type in _TETRA else np.full(len(tags), -1, dtype=np.int64))
+        particle.append(np.full(len(tags), -1, dtype=np.int64))
+    mesh.cell_data["phase"] = phase
+    mesh.cell_data["particle"] = particle
 
 
 def _volume_cells(mesh: Any, names: list[str] | None = None
@@ -91,6 +109,8 @@ def _volume_cells(mesh: Any, names: list[str] | None = None
     cells = np.concatenate([b.data for _, b in blocks]).astype(np.int64)
     if "phase" not in mesh.cell_data and mesh.cell_sets and names:
         _phase_from_sets(mesh, names)
+    if "phase" not in mesh.cell_data and "gmsh:physical" in mesh.cell_data and names:
+        _phase_from_physical(mesh, names)
     data = {}
     for key in ("phase", "particle"):
         if key not in mesh.cell_data:
@@ -156,6 +176,11 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     box = np.asarray(box, dtype=np.float64)
     points = np.asarray(mesh.points, dtype=np.float64)
     cells, data = _volume_cells(mesh, phase_names)
+    used = np.unique(cells)
+    if used.size < points.shape[0]:  # nodes in no element (an INP's reference nodes)
+        remap = np.full(points.shape[0], -1, dtype=np.int64)
+        remap[used] = np.arange(used.size)
+        points, cells = points[used], remap[cells]
     size = float(np.max(box[1] - box[0]))
     tol = 1e-9 * size
     volumes, smallest_jacobian = element_volumes(points, cells)

@@ -1,7 +1,7 @@
 """``rvegen mesh PACKING --out DIR``: a conforming, periodic tetrahedral mesh of the RVE.
 
-The packing is certified first; one that fails (overlaps, a particle outside
-its box) is refused unless ``--force``, which meshes it anyway and records so
+The packing is certified first (overlaps, containment; a bed's stability is
+not needed to mesh it); one that fails is refused unless ``--force``, which meshes it anyway and records so
 in ``mesh.json`` and ``run.json``. When ``PACKING`` is the packing of the run
 in ``DIR`` (the same file, by checksum), the mesh joins that run and replaces
 its mesh and report; otherwise ``DIR`` gets a new run that holds the mesh.
@@ -74,6 +74,8 @@ def execute(args: argparse.Namespace) -> int:
     tolerance = packing.extras.get("overlap_tolerance")
     options: dict[str, Any] = {} if tolerance is None or packing.is_bodies else {
         "overlap_tolerance": float(tolerance)}
+    if not packing.is_bodies:  # a mesh needs no overlap and every sphere inside, not a stable bed
+        options["stability"] = False
     certificate = certify(packing, **options)
     if not certificate.ok and not args.force:
         raise InputError(f"packing file '{source}' fails its certificate ("

@@ -371,12 +371,12 @@ def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None) -> None
 
 
 def _native_files(gmsh: Any, extracted: Extracted, spec: MeshSpec) -> dict[str, bytes]:
-    """MSH 4.1 written by gmsh itself: physical groups, periodic nodes, and ``phase`` and
-    ``particle`` as element data on every saved element."""
+    """MSH 4.1 and 2.2 (ASCII) written by gmsh itself: physical groups and their names,
+    periodic nodes, and ``phase`` and ``particle`` as element data on every saved element."""
     import os
     import tempfile
 
-    wanted = [f for f in spec.formats if f == "msh"]
+    wanted = [f for f in spec.formats if f in ("msh", "msh22")]
     if not wanted:
         return {}
     # element data for every saved element, in the file's order (meshio reads it by position)
@@ -403,11 +403,14 @@ def _native_files(gmsh: Any, extracted: Extracted, spec: MeshSpec) -> dict[str, 
     with tempfile.TemporaryDirectory() as folder:
         for fmt in wanted:
             path = os.path.join(folder, "mesh.msh")
-            gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+            # MSH 2.2 in ASCII, with $PhysicalNames: what NGSolve and older readers take
+            gmsh.option.setNumber("Mesh.MshFileVersion", 4.1 if fmt == "msh" else 2.2)
+            gmsh.option.setNumber("Mesh.Binary", 0)
             gmsh.option.setNumber("PostProcessing.SaveMesh", 0)
             gmsh.write(path)
-            for view in views:
-                gmsh.view.write(view, path, append=True)
+            if fmt == "msh":  # 2.2 carries phases as physical groups only: its readers
+                for view in views:  # (NGSolve, meshio's ASCII reader) trip on $ElementData
+                    gmsh.view.write(view, path, append=True)
             with open(path, "rb") as handle:
                 out[fmt] = handle.read()
     return out

@@ -12,7 +12,10 @@ import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from rvegen.io import write_json
+from rvegen.mesh.abaqus import write_inp
 from rvegen.mesh.mesher import MeshResult
 
 __all__ = ["write_mesh", "FILE_NAMES"]
@@ -48,6 +51,38 @@ def _gmsh_tags(mesh: Any) -> Any:
     return mesh
 
 
+def _title(report: dict[str, Any]) -> str:
+    from rvegen._version import __version__
+
+    return (f"rvegen {__version__} RVE: {report.get('n_elements')} elements, order "
+            f"{report.get('order')}, phases " + ", ".join(report.get("phase_names", [])))
+
+
+def _surface_inp(surface: Any, path: Path) -> None:
+    """The BEM surface as shell elements (S3, S6), an ELSET per particle and per box face."""
+    from rvegen.mesh.abaqus import set_name
+
+    block = surface.cells[0]
+    kind = {"triangle": "S3", "triangle6": "S6"}[block.type]
+    particle = np.asarray(surface.cell_data["particle"][0])
+    face = np.asarray(surface.cell_data["box_face"][0])
+    lines = ["*HEADING", "rvegen BEM surface: interfaces and box faces", "*NODE, NSET=NALL"]
+    lines += [f"{i}, {x:.12g}, {y:.12g}, {z:.12g}" for i, (x, y, z)
+              in enumerate(np.asarray(surface.points), start=1)]
+    lines.append(f"*ELEMENT, TYPE={kind}, ELSET=SURFACE")
+    lines += [f"{e}, " + ", ".join(str(int(v) + 1) for v in row)
+              for e, row in enumerate(block.data, start=1)]
+    ids = np.arange(1, len(block.data) + 1)
+    groups = {f"PARTICLE_{int(p)}": ids[particle == p] for p in np.unique(particle) if p >= 0}
+    names = ("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX")
+    groups |= {names[int(f)]: ids[face == f] for f in np.unique(face) if 0 <= f < 6}
+    for name, members in groups.items():
+        lines.append(f"*ELSET, ELSET={set_name(name)}")
+        lines += [", ".join(str(int(v)) for v in members[k:k + 8])
+                  for k in range(0, len(members), 8)]
+    path.write_text("\n".join(lines) + "\n")
+
+
 def write_mesh(result: MeshResult, out: str | os.PathLike,
                report: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write every requested format and the report; returns the paths by role."""
@@ -64,12 +99,23 @@ def write_mesh(result: MeshResult, out: str | os.PathLike,
             (out / name).write_bytes(result.msh[fmt])
         elif fmt == "msh22":
             _write_meshio(extracted.gmsh_mesh(), out / name, fmt)
+        elif fmt == "inp":
+            report_ = report if report is not None else result.report
+            paths = write_inp(out / name, extracted.points, extracted.volume_type,
+                              extracted.volume_cells, extracted.phase,
+                              ["matrix", *(result.names or [])], np.array(report_["box"]),
+                              np.array(report_["periodic"]), title=_title(report_))
+            for extra in paths[1:]:
+                written[extra.name] = extra
         else:
             _write_meshio(with_sets if fmt == "inp" else volume, out / name, fmt)
         written[f"mesh.{fmt}"] = out / name
-        surface_mesh = _gmsh_tags(extracted.surface_mesh()) if fmt.startswith("msh") \
-            else surface
-        _write_meshio(surface_mesh, out / _surface_name(fmt), fmt)
+        if fmt == "inp":
+            _surface_inp(surface, out / _surface_name(fmt))
+        else:
+            surface_mesh = _gmsh_tags(extracted.surface_mesh()) if fmt.startswith("msh") \
+                else surface
+            _write_meshio(surface_mesh, out / _surface_name(fmt), fmt)
         written[f"surface.{fmt}"] = out / _surface_name(fmt)
     write_json(out / "mesh.json", report if report is not None else result.report)
     written["report"] = out / "mesh.json"

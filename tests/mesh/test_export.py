@@ -38,14 +38,26 @@ def test_round_trip(written, fmt):
     cells, phase = _tetra(mesh)
     # same elements, by their node coordinates (node numbering may differ)
     assert len(cells) == len(original.volume_cells)
-    key = np.round(mesh.points[cells].mean(axis=1), 8)
-    ref = np.round(original.points[original.volume_cells].mean(axis=1), 8)
-    order, ref_order = np.lexsort(key.T), np.lexsort(ref.T)
-    np.testing.assert_array_equal(key[order], ref[ref_order])
-    if fmt == "inp":  # Abaqus carries phases as element sets
-        assert set(mesh.cell_sets) >= {"matrix", "grains"}
-        grains = sum(len(m) for m in mesh.cell_sets["grains"] if m is not None)
+    from scipy.spatial import cKDTree
+
+    key = mesh.points[cells].mean(axis=1)
+    ref = original.points[original.volume_cells].mean(axis=1)
+    distance, ref_order = cKDTree(ref).query(key)
+    assert distance.max() < 1e-9  # coordinates written with 12 significant digits or more
+    assert np.unique(ref_order).size == len(ref_order)
+    order = np.arange(len(key))
+    if fmt == "inp":  # Abaqus carries phases as element sets, named as solvers want them
+        assert set(mesh.cell_sets) >= {"MATRIX", "GRAINS", "EALL"}
+        grains = sum(len(m) for m in mesh.cell_sets["GRAINS"] if m is not None)
         assert grains == int(np.sum(original.phase == 1))
+        assert {"XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX"} <= set(mesh.point_sets)
+    elif fmt == "msh22":  # phases as named physical groups (ASCII, $PhysicalNames)
+        blocks = [k for k, b in enumerate(mesh.cells) if b.type.startswith("tetra")]
+        tags = np.concatenate([mesh.cell_data["gmsh:physical"][k] for k in blocks])
+        assert mesh.field_data["matrix"][0] == 1 and mesh.field_data["grains"][0] == 2
+        np.testing.assert_array_equal(tags[order] - 1, original.phase[ref_order])
+        assert {"xmin", "xmax", "zmin", "zmax"} <= set(mesh.field_data)
+        assert paths["mesh.msh22"].read_bytes().startswith(b"$MeshFormat\n2.2 0 8")
     else:
         np.testing.assert_array_equal(np.asarray(phase)[order], original.phase[ref_order])
     certificate = certify_mesh_file(paths[f"mesh.{fmt}"])
