@@ -131,7 +131,58 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
     used = np.flatnonzero(mask)
     renumber = np.full(points.shape[0], -1, dtype=np.int64)
     renumber[used] = np.arange(used.size)
-    return Extracted(points[used], node_tags[used], volume_type, renumber[volume_cells],
-                     cat(tags), cat(phases), cat(particles), surface_type,
-                     renumber[surface_cells], cat(sparticle), cat(sphase), cat(sother),
+    volume_cells, surface_cells = renumber[volume_cells], renumber[surface_cells]
+    particle = cat(particles)
+    surface_particle = cat(sparticle)
+    surface_cells = orient_outward(points[used], volume_cells, particle, surface_cells,
+                                   surface_particle)
+    return Extracted(points[used], node_tags[used], volume_type, volume_cells,
+                     cat(tags), cat(phases), particle, surface_type,
+                     surface_cells, surface_particle, cat(sphase), cat(sother),
                      cat(sface), cat(stags))
+
+
+#: tet corners of each face and the corner opposite it
+_TET_FACES = np.array([[0, 1, 2, 3], [0, 1, 3, 2], [0, 2, 3, 1], [1, 2, 3, 0]])
+#: a triangle's nodes in the other orientation (corners 1 and 2 swapped; for triangle6 the
+#: mid-edge nodes follow: 01 <-> 20)
+_FLIP = {3: [0, 2, 1], 6: [0, 2, 1, 5, 4, 3]}
+
+
+def orient_outward(points: NDArray, volume_cells: NDArray, volume_particle: NDArray,
+                   triangles: NDArray, owner: NDArray) -> NDArray:
+    """Turn every surface triangle to face out of its owner (a particle, or the matrix at -1).
+
+    Each triangle is a face of a tetrahedron of its owner; its normal must point
+    away from that tetrahedron's fourth corner. Then the triangles owned by a
+    particle, with those it shares with another particle turned over, close
+    around it with outward normals, also where the box cuts it.
+    """
+    if len(triangles) == 0:
+        return triangles
+    corners = volume_cells[:, :4]
+    faces = corners[:, _TET_FACES[:, :3]].reshape(-1, 3)
+    opposite = corners[:, _TET_FACES[:, 3]].reshape(-1)
+    face_owner = np.repeat(volume_particle, 4)
+    tri = triangles[:, :3]
+    keys = np.concatenate([np.sort(faces, axis=1), np.sort(tri, axis=1)])
+    _, group = np.unique(keys, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    face_group, tri_group = group[: len(faces)], group[len(faces):]
+    # a face of the owner's tetrahedra with the triangle's group: sort faces by (group, owner)
+    order = np.lexsort((face_owner, face_group))
+    sorted_group, sorted_owner = face_group[order], face_owner[order]
+    start = np.searchsorted(sorted_group, tri_group, side="left")
+    pick = np.full(len(tri), -1, dtype=np.int64)
+    for shift in (0, 1):  # a face is shared by at most two tetrahedra
+        at = np.minimum(start + shift, len(order) - 1)
+        hit = (sorted_group[at] == tri_group) & (sorted_owner[at] == owner) & (pick < 0)
+        pick[hit] = order[at[hit]]
+    found = pick >= 0
+    normal = np.cross(points[tri[:, 1]] - points[tri[:, 0]], points[tri[:, 2]] - points[tri[:, 0]])
+    inward = np.zeros(len(tri), dtype=bool)
+    inward[found] = np.einsum("ij,ij->i", normal[found],
+                              points[opposite[pick[found]]] - points[tri[found, 0]]) > 0
+    flipped = triangles.copy()
+    flipped[inward] = triangles[inward][:, _FLIP[triangles.shape[1]]]
+    return flipped
