@@ -38,8 +38,10 @@ class Extracted:
         """The volume mesh as a ``meshio.Mesh`` (cell sets per phase for Abaqus)."""
         import meshio
 
+        # beside rvegen's own names, the one SfePy reads its material groups from
         mesh = meshio.Mesh(self.points, [(self.volume_type, self.volume_cells)],
-                           cell_data={"phase": [self.phase], "particle": [self.particle]})
+                           cell_data={"phase": [self.phase], "particle": [self.particle],
+                                      "mat_id": [self.phase.astype(np.int32)]})
         if with_sets:
             labels = ["matrix", *(names or [])]
             for phase in np.unique(self.phase):
