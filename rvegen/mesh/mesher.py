@@ -192,10 +192,11 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     if spec.contact_refinement < 1.0:
         finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
+    swept: list[float] = []  # volume the straightened quadratic edges may have moved
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
-                        ("order", lambda: _order(gmsh, spec))):
+                        ("order", lambda: swept.append(_order(gmsh, spec)))):
         clock = time.perf_counter()
         progress(stage.replace("_", " "))
         call()
@@ -209,7 +210,8 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     quality["scaled_jacobian"] = scaled_jacobian(extracted)
     timings["quality"] = time.perf_counter() - clock
     result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
-    result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min))
+    result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min,
+                                        sum(swept)))
     result.report.update({"element_size": size, "order": spec.order,
                           "phase_names": ["matrix", *names],
                           "n_nodes": int(extracted.points.shape[0]),
@@ -221,20 +223,26 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     return result
 
 
-def volume_tolerance(order: int, size: float, r_min: float) -> float:
+def volume_tolerance(order: int, size: float, r_min: float, swept: float = 0.0,
+                     smallest_phase: float = math.inf) -> float:
     """Bound on the relative error of a phase volume meshed at ``size``.
 
     Straight-sided elements inscribe curved interfaces, with a volume error of
     order ``(size / r)^2``; quadratic elements of order ``(size / r)^4``.
     The constants are calibrated with a factor of two to spare
-    (``docs/meshing.md``).
+    (``docs/meshing.md``). Quadratic edges put back on their chords (where a
+    curved element would invert) lose their curvature: ``swept`` bounds the
+    volume they moved, taken against the smallest phase.
     """
     ratio = size / r_min
-    return 0.5 * ratio**2 + 1e-6 if order == 1 else 0.1 * ratio**4 + 1e-6
+    if order == 1:
+        return 0.5 * ratio**2 + 1e-6
+    return 0.1 * ratio**4 + 1e-6 + (swept / smallest_phase if swept > 0 else 0.0)
 
 
 def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, int],
-                   spec: MeshSpec, size: float, r_min: float) -> dict[str, Any]:
+                   spec: MeshSpec, size: float, r_min: float,
+                   swept: float = 0.0) -> dict[str, Any]:
     from rvegen.mesh.effects import analytic_phase_volumes
 
     cad: dict[str, float] = {}
@@ -249,7 +257,10 @@ def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, 
     return {"box": prepared.box.tolist(), "periodic": bodies.periodic.tolist(),
             "expected_phase_volumes": cad, "analytic_phase_volumes": analytic,
             "volume_fraction": fractions,
-            "volume_tolerance": volume_tolerance(spec.order, size, r_min)}
+            "volume_tolerance": volume_tolerance(spec.order, size, r_min, swept,
+                                                 min((v for v in cad.values() if v > 0),
+                                                     default=math.inf)),
+            "straightened_volume_bound": swept}
 
 
 _SPLIT = re.compile(r"curve (\d+) has (\d+) vertices, whereas correspondant (\d+) has (\d+)")
@@ -292,7 +303,9 @@ def _optimize(gmsh: Any, spec: MeshSpec) -> None:
         gmsh.model.mesh.optimize("Netgen")
 
 
-def _order(gmsh: Any, spec: MeshSpec) -> None:
+def _order(gmsh: Any, spec: MeshSpec) -> float:
+    """Curve the mesh to order 2; returns a bound on the volume the straightened edges moved."""
+    swept = 0.0
     if spec.order == 2:
         gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
         gmsh.option.setNumber("Mesh.HighOrderPeriodic", 1)
@@ -303,20 +316,30 @@ def _order(gmsh: Any, spec: MeshSpec) -> None:
         _enforce_periodic_nodes(gmsh)
         straight: set[int] = set()
         for _ in range(6):
-            moved = _straighten_invalid(gmsh)
+            moved, volume = _straighten_invalid(gmsh)
             if not moved:
                 break
             straight |= moved
+            swept += 2.0 * volume  # the periodic copies a straightened node takes along
             # a straightened node on a periodic face takes its partner along, so that
             # putting copies back on their masters cannot curve it again
             _enforce_periodic_nodes(gmsh, straight)
+    return swept
 
 
-def _straighten_invalid(gmsh: Any) -> set[int]:
+def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:
     """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian to the
-    midpoints of their edges; returns the nodes moved."""
+    midpoints of their edges; returns the nodes moved and a bound on the volume moved.
+
+    A mid-edge node moved by d changes a phase's volume through the interface
+    faces on its edge (two at most): its quadratic shape function integrates
+    to a third of a face's area A, so by at most 2 A d / 3. With A below
+    0.75 l^2 (l the edge, A against the edge's length squared, margin for
+    long neighbouring edges) the bound is the sum of d l^2 / 2.
+    """
     types, tags, nodes = gmsh.model.mesh.getElements(3)
     moved: set[int] = set()
+    volume = 0.0
     for etype, etags, enodes in zip(types, tags, nodes):
         if etype != 11:
             continue
@@ -331,10 +354,14 @@ def _straighten_invalid(gmsh: Any) -> set[int]:
         # gmsh tet10 edges: (0,1) (1,2) (2,0) (3,0) (3,2) (3,1)
         for row in connectivity:
             for node, (a, b) in zip(row[4:], ((0, 1), (1, 2), (2, 0), (3, 0), (3, 2), (3, 1))):
-                mid = 0.5 * (xyz[index[int(row[a])]] + xyz[index[int(row[b])]])
+                ends = xyz[index[int(row[a])]], xyz[index[int(row[b])]]
+                mid = 0.5 * (ends[0] + ends[1])
+                if int(node) not in moved:
+                    shift = float(np.linalg.norm(xyz[index[int(node)]] - mid))
+                    volume += 0.5 * shift * float(np.sum((ends[1] - ends[0]) ** 2))
                 gmsh.model.mesh.setNode(int(node), mid.tolist(), [])
                 moved.add(int(node))
-    return moved
+    return moved, volume
 
 
 def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None) -> None:
