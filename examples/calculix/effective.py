@@ -2,6 +2,7 @@
 
     python effective.py heat       # k_eff from the volume-averaged heat flux
     python effective.py elastic    # K_eff from the volume-averaged stress
+    python effective.py shear      # G_eff (the xy shear modulus) from it
 
 Reads ``<deck>.dat`` (written by ``ccx <deck>``) and ``mesh.inp``'s box line.
 """
@@ -55,7 +56,11 @@ def main(deck: str, folder: Path = Path(".")) -> float:
         k_eff = -flux[0] * size[0] / 1.0  # mean gradient = jump / Lx = 1 / Lx
         print(f"k_eff = {k_eff:.6g} (flux {flux})")
         return k_eff
-    stress = volume_average(folder / "elastic.dat", "stresses")
+    stress = volume_average(folder / f"{deck}.dat", "stresses")
+    if deck == "shear":  # sxy = 2 G eps_xy, eps_xy = 0.001 (the jumps are eps L)
+        g_eff = stress[3] / (2 * 0.001)
+        print(f"G_eff = {g_eff:.6g} (mean stress {stress})")
+        return g_eff
     k_eff = stress[:3].sum() / 3.0 / (3 * 0.001)
     print(f"K_eff = {k_eff:.6g} (mean stress {stress})")
     return k_eff

@@ -102,3 +102,47 @@ def test_calculix_bulk_modulus_lies_within_hashin_shtrikman(cell):
     lower, upper = _hashin_shtrikman_bulk(FRACTION, k_m, g_m, k_p, g_p)
     assert lower * (1 - 1e-3) <= k_eff <= upper
     assert k_eff == pytest.approx(lower, rel=0.03)  # an array of spheres sits near the lower bound
+
+
+def _hashin_shtrikman_shear(f, k_m, g_m, k_p, g_p):
+    lower = g_m + f / (1 / (g_p - g_m) + 6 * (k_m + 2 * g_m) * (1 - f) / (5 * g_m * (3 * k_m + 4 * g_m)))
+    upper = g_p + (1 - f) / (1 / (g_m - g_p) + 6 * (k_p + 2 * g_p) * f / (5 * g_p * (3 * k_p + 4 * g_p)))
+    return lower, upper
+
+
+def _random_periodic_spheres(n, fraction, seed, clearance=0.15):
+    """Equal spheres placed at random in the periodic unit cube, kept ``clearance`` r apart."""
+    rng = np.random.default_rng(seed)
+    radius = (fraction * 3 / (4 * np.pi * n)) ** (1 / 3)
+    centres = []
+    while len(centres) < n:
+        candidate = rng.random(3)
+        gaps = [np.linalg.norm((candidate - c + 0.5) % 1.0 - 0.5) for c in centres]
+        if all(g > (2 + clearance) * radius for g in gaps):
+            centres.append(candidate)
+    return Packing.spheres(np.array(centres), np.full(n, radius),
+                           box=np.array([[0, 0, 0], [1.0, 1.0, 1.0]]), periodic=(True, True, True),
+                           population_names=["grains"])
+
+
+def test_calculix_random_periodic_composite_lies_within_hashin_shtrikman(tmp_path):
+    """A random periodic RVE (12 spheres, seeded, most crossing the faces; f = 0.15): its bulk
+    and shear moduli under periodic strains lie within the Hashin-Shtrikman bounds."""
+    fraction = 0.15
+    _random_periodic_spheres(12, fraction, seed=5).save(tmp_path / "rve.npz")
+    out = tmp_path / "rve"
+    assert main(["mesh", str(tmp_path / "rve.npz"), "--out", str(out), "--quiet",
+                 "--set", "mesh.formats=['inp']", "--set", "mesh.relative_size=0.6"]) == 0
+    for deck in ("elastic.inp", "shear.inp"):
+        shutil.copy(ROOT / "examples" / "calculix" / deck, out / deck)
+    k_m, g_m = _moduli(3.0, 0.35)
+    k_p, g_p = _moduli(70.0, 0.22)
+    import json
+
+    meshed = json.loads((out / "mesh.json").read_text())["volume_fraction"]["meshed"]
+    k_eff = _run(out, "elastic")
+    g_eff = _run(out, "shear")
+    k_bounds = _hashin_shtrikman_bulk(meshed, k_m, g_m, k_p, g_p)
+    g_bounds = _hashin_shtrikman_shear(meshed, k_m, g_m, k_p, g_p)
+    assert k_bounds[0] <= k_eff <= k_bounds[1], (k_eff, k_bounds)
+    assert g_bounds[0] <= g_eff <= g_bounds[1], (g_eff, g_bounds)
