@@ -42,6 +42,29 @@ def reference(lattice: str, f: float, ratio: float = RATIO) -> float:
     return 1 + 3 * f / (1 / beta - f - c * (ratio - 1) / (ratio + 4 / 3) * f ** (10 / 3))
 
 
+def ngsolve_conduction(path: Path, order: int) -> float | None:
+    """k_eff by NGSolve on the MSH 2.2 file: x faces at 0 and 1, the others insulated.
+
+    Both cells are mirror-symmetric about their mid-planes, so this is the
+    periodic problem. None when NGSolve is not installed.
+    """
+    try:
+        import ngsolve
+        from netgen.read_gmsh import ReadGmsh
+    except ImportError:
+        return None
+    mesh = ngsolve.Mesh(ReadGmsh(str(path)))
+    space = ngsolve.H1(mesh, order=order, dirichlet="xmin|xmax")
+    u, v = space.TnT()
+    k = mesh.MaterialCF({"matrix": 1.0, "grains": RATIO})
+    a = ngsolve.BilinearForm(k * ngsolve.grad(u) * ngsolve.grad(v) * ngsolve.dx).Assemble()
+    field = ngsolve.GridFunction(space)
+    field.Set(ngsolve.x, definedon=mesh.Boundaries("xmin|xmax"))
+    residual = -a.mat * field.vec
+    field.vec.data += a.mat.Inverse(space.FreeDofs(), inverse="sparsecholesky") * residual
+    return float(ngsolve.Integrate(k * ngsolve.grad(field)[0], mesh))
+
+
 def solve(lattice: str, f: float, relative_size: float, order: int, folder: Path) -> dict:
     import effective
 
@@ -55,8 +78,8 @@ def solve(lattice: str, f: float, relative_size: float, order: int, folder: Path
     out = folder / "rve"
     started = time.perf_counter()
     code = main(["mesh", str(folder / "p.npz"), "--out", str(out), "--quiet",
-                 "--set", "mesh.formats=['inp']", "--set", f"mesh.relative_size={relative_size}",
-                 "--set", f"mesh.order={order}"])
+                 "--set", "mesh.formats=['inp', 'msh22']",
+                 "--set", f"mesh.relative_size={relative_size}", "--set", f"mesh.order={order}"])
     mesh_seconds = time.perf_counter() - started
     if code != 0:
         return {"status": f"mesh exit {code}"}
@@ -69,7 +92,12 @@ def solve(lattice: str, f: float, relative_size: float, order: int, folder: Path
     k_eff = float(effective.main("heat", out))
     report = json.loads((out / "mesh.json").read_text())
     exact = reference(lattice, f)
+    started = time.perf_counter()
+    k_ngsolve = ngsolve_conduction(out / "mesh.v22.msh", order)
+    ngsolve_seconds = time.perf_counter() - started
     return {"status": "ok", "k_eff": k_eff, "reference": exact, "error": k_eff / exact - 1,
+            "k_ngsolve": k_ngsolve, "ngsolve_seconds": ngsolve_seconds,
+            "error_ngsolve": None if k_ngsolve is None else k_ngsolve / exact - 1,
             "elements": report["n_elements"], "mesh_seconds": mesh_seconds,
             "solve_seconds": solve_seconds,
             "meshed_fraction": report["volume_fraction"].get("meshed")}
@@ -100,17 +128,24 @@ def main() -> None:
              "BCC); the truncation is below 1e-3 at these fractions. Order 1 is C3D4 on",
              "straight-sided tetrahedra, order 2 C3D10 on the curved mesh; h is the element size",
              "over the sphere radius.", "",
-             "| lattice | f | order | h / r | elements | k_eff | reference | error | mesh s | solve s |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "NGSolve solves the same meshes (`mesh.v22.msh`, P1 on order 1, P2 on the curved",
+             "order 2) with the x faces at fixed temperatures and the others insulated, which",
+             "the cells' mirror symmetry makes the periodic problem: a second, independent",
+             "solver.", "",
+             "| lattice | f | order | h / r | elements | reference | CalculiX | error | NGSolve |"
+             " error | mesh s | CalculiX s | NGSolve s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if r["status"] != "ok":
             lines.append(f"| {r['lattice']} | {r['fraction']} | {r['order']} | "
-                         f"{r['relative_size']} | – | {r['status']} | | | | |")
+                         f"{r['relative_size']} | – | {r['status']} | | | | | | | |")
             continue
+        ng = ("– | –" if r.get("k_ngsolve") is None else
+              f"{r['k_ngsolve']:.5f} | {100 * r['error_ngsolve']:+.2f} %")
         lines.append(f"| {r['lattice']} | {r['fraction']} | {r['order']} | {r['relative_size']} | "
-                     f"{r['elements']:,} | {r['k_eff']:.5f} | {r['reference']:.5f} | "
-                     f"{100 * r['error']:+.2f} % | {r['mesh_seconds']:.1f} | "
-                     f"{r['solve_seconds']:.1f} |")
+                     f"{r['elements']:,} | {r['reference']:.5f} | {r['k_eff']:.5f} | "
+                     f"{100 * r['error']:+.2f} % | {ng} | {r['mesh_seconds']:.1f} | "
+                     f"{r['solve_seconds']:.1f} | {r.get('ngsolve_seconds', 0):.1f} |")
     (ROOT / "docs" / "conduction.md").write_text("\n".join(lines) + "\n")
 
 
