@@ -11,7 +11,6 @@ CalculiX and the INP are in tests/mesh/test_calculix.py.
 
 from __future__ import annotations
 
-import importlib
 import json
 import warnings
 
