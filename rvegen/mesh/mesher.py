@@ -196,7 +196,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
-                        ("order", lambda: swept.append(_order(gmsh, spec)))):
+                        ("order", lambda: swept.append(_order(gmsh, spec, size)))):
         clock = time.perf_counter()
         progress(stage.replace("_", " "))
         call()
@@ -303,7 +303,7 @@ def _optimize(gmsh: Any, spec: MeshSpec) -> None:
         gmsh.model.mesh.optimize("Netgen")
 
 
-def _order(gmsh: Any, spec: MeshSpec) -> float:
+def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
     """Curve the mesh to order 2; returns a bound on the volume the straightened edges moved."""
     swept = 0.0
     if spec.order == 2:
@@ -313,9 +313,9 @@ def _order(gmsh: Any, spec: MeshSpec) -> float:
         # curving edges onto the geometry can invert elements next to curved faces:
         # gmsh's elastic analogy untangles most; any left fall back to straight edges
         gmsh.model.mesh.optimize("HighOrderElastic")
-        _enforce_periodic_nodes(gmsh)
+        _enforce_periodic_nodes(gmsh, reach=0.25 * size)
         straight: set[int] = set()
-        for _ in range(6):
+        for _ in range(16):
             moved, volume = _straighten_invalid(gmsh)
             if not moved:
                 break
@@ -323,7 +323,7 @@ def _order(gmsh: Any, spec: MeshSpec) -> float:
             swept += 2.0 * volume  # the periodic copies a straightened node takes along
             # a straightened node on a periodic face takes its partner along, so that
             # putting copies back on their masters cannot curve it again
-            _enforce_periodic_nodes(gmsh, straight)
+            _enforce_periodic_nodes(gmsh, straight, reach=0.25 * size)
     return swept
 
 
@@ -364,7 +364,8 @@ def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:
     return moved, volume
 
 
-def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None) -> None:
+def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None,
+                            reach: float = math.inf) -> None:
     """Put every periodic copy exactly at its master's position plus the translation.
 
     The high-order optimiser moves curved-edge nodes on the periodic faces
@@ -372,6 +373,10 @@ def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None) -> None
     element size at most) after it. A copy in ``straight`` (an edge node put
     back on its straight edge) moves its master instead: the master's corners
     are the copy's, translated, so the master edge becomes straight too.
+
+    A correction longer than ``reach`` (a quarter of the element size) is not
+    a drift but a pair gmsh matched wrongly (seen for high-order nodes at
+    order 2 on coarse meshes): moving it would fold elements, so it is left.
     """
     straight = straight or set()
     tags, coords, _ = gmsh.model.mesh.getNodes()
@@ -387,11 +392,15 @@ def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None) -> None
                 for slave, source in zip(slaves, masters):
                     if int(slave) in straight and int(source) not in straight:
                         back = position[int(slave)] - shift
+                        if np.linalg.norm(back - position[int(source)]) > reach:
+                            continue
                         position[int(source)] = back
                         gmsh.model.mesh.setNode(int(source), back.tolist(), [])
                         straight.add(int(source))
                         continue
                     target = position[int(source)] + shift
+                    if np.linalg.norm(target - position[int(slave)]) > reach:
+                        continue
                     if not np.array_equal(target, position[int(slave)]):
                         position[int(slave)] = target
                         gmsh.model.mesh.setNode(int(slave), target.tolist(), [])
