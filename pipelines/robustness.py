@@ -506,6 +506,9 @@ def main(argv: list[str] | None = None) -> None:
                         help="add the rows of these files to --json and write the page")
     parser.add_argument("--save-as-before", action="store_true",
                         help="store this run as the 'before' table")
+    parser.add_argument("--rerun", nargs="*", metavar="STATUS",
+                        help="run again the scenes of --json with these statuses (for example "
+                             "certificate failed) and replace their rows")
     args = parser.parse_args(argv)
     if args.only:
         for seed in args.only:
@@ -514,6 +517,13 @@ def main(argv: list[str] | None = None) -> None:
     seeds = list(range(args.first, args.first + args.scenes))
     path = args.json
     stored = json.loads(path.read_text()) if path.is_file() else {}
+    if args.rerun:
+        again = [r["seed"] for r in stored.get("rows", []) if r["status"] in args.rerun]
+        fresh = {r["seed"]: r for r in run_all(again, args.timeout)}
+        stored["rows"] = [fresh.get(r["seed"], r) for r in stored["rows"]]
+        path.write_text(json.dumps(stored, indent=1))
+        write_page(stored["rows"], stored.get("before"))
+        return
     if args.merge:
         seen = {r["seed"] for r in stored.get("rows", [])}
         for part in args.merge:
