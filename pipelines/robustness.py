@@ -440,6 +440,13 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "masters re-curved edges just straightened to keep elements valid; a straightened "
              "copy now takes its master along. The certificate also checks det J at corners "
              "and edge midpoints, where it had passed an element gmsh called inverted.",
+             "- **Order 2 folded by wrong periodic pairs.** On coarse meshes (h = r) gmsh pairs "
+             "some high-order nodes of periodic faces with the wrong masters; putting them on "
+             "those masters folded elements (seed 124: 1,866 inverted, 174 unmatched faces, "
+             "unmatched periodic nodes). A correction longer than a quarter of an element is "
+             "now left alone, and the straightening runs to 16 passes (seed 124: 1 inverted "
+             "element left). The order-2 volume bound also counts what straightened edges "
+             "moved (`straightened_volume_bound` in mesh.json).",
              "- **A face curve matched to the wrong partner** (\"Can't find periodic counterpart "
              "of mesh edge\", bimodal 5:1 beds): gmsh's own curve matching, which the API "
              "cannot override. The mesher retries with the next best periodic window "
