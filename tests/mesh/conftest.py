@@ -45,3 +45,23 @@ def mixed_bodies() -> Packing:
                    rotation=np.stack([np.eye(3), rot, tilt]),
                    dims=np.array([[1.0, 1.0, 1.0], [1.4, 0.8, 0.6], [1.0, 0.5, 1.6]]),
                    phase=np.array([0, 1, 2]), population_names=["ball", "spheroid", "cone"])
+
+
+def unit_cell(centres, radius, folder, formats, relative_size, order=1):
+    """Mesh equal spheres in the unit cube, periodic in x, y, z, through ``rvegen mesh``.
+
+    Returns the output folder; the cell the solver tests share (a simple cubic
+    array is one centre at the middle).
+    """
+    from rvegen.cli import main
+
+    centres = np.asarray(centres, dtype=float)
+    Packing.spheres(centres, np.full(len(centres), radius),
+                    box=np.array([[0, 0, 0], [1.0, 1.0, 1.0]]), periodic=(True, True, True),
+                    population_names=["grains"]).save(folder / "cell.npz")
+    out = folder / "rve"
+    assert main(["mesh", str(folder / "cell.npz"), "--out", str(out), "--quiet",
+                 "--set", f"mesh.formats={list(formats)}",
+                 "--set", f"mesh.relative_size={relative_size}",
+                 "--set", f"mesh.order={order}"]) == 0
+    return out

@@ -14,11 +14,9 @@ from __future__ import annotations
 import json
 import warnings
 
-import numpy as np
 import pytest
 
-from rvegen.cli import main
-from rvegen.packing import Packing
+from tests.mesh.conftest import unit_cell
 
 FILES = {"msh": "mesh.msh", "msh22": "mesh.v22.msh", "vtu": "mesh.vtu", "xdmf": "mesh.xdmf",
          "inp": "mesh.inp"}
@@ -40,12 +38,7 @@ MODULES = {"skfem": "skfem", "mfem": "mfem.ser", "ngsolve": "ngsolve", "fedoo": 
 @pytest.fixture(scope="module")
 def exports(tmp_path_factory):
     folder = tmp_path_factory.mktemp("interop")
-    Packing.spheres(np.array([[0.5, 0.5, 0.5]]), np.array([0.36]),
-                    box=np.array([[0, 0, 0], [1.0, 1.0, 1.0]]), periodic=(True, True, True),
-                    population_names=["grains"]).save(folder / "sc.npz")
-    out = folder / "rve"
-    assert main(["mesh", str(folder / "sc.npz"), "--out", str(out), "--quiet",
-                 "--set", f"mesh.formats={list(FILES)}", "--set", "mesh.relative_size=0.5"]) == 0
+    out = unit_cell([[0.5, 0.5, 0.5]], 0.36, folder, FILES, 0.5)
     return out, json.loads((out / "mesh.json").read_text())["n_elements"]
 
 

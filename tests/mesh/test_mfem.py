@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import json
 
-import numpy as np
 import pytest
 
-from rvegen.cli import main
-from rvegen.packing import Packing
+from tests.mesh.conftest import unit_cell
 
 mfem = pytest.importorskip("mfem.ser", reason="PyMFEM is in the 'solvers' extra "
                            "(pip install -e '.[solvers]'; .ci/run installs it)")
@@ -16,13 +14,7 @@ mfem = pytest.importorskip("mfem.ser", reason="PyMFEM is in the 'solvers' extra 
 
 @pytest.mark.parametrize("order", [1, 2])
 def test_mfem_reads_phases_and_box_faces(tmp_path, order):
-    Packing.spheres(np.array([[0.5, 0.5, 0.5]]), np.array([0.36]),
-                    box=np.array([[0, 0, 0], [1.0, 1.0, 1.0]]), periodic=(True, True, True),
-                    population_names=["grains"]).save(tmp_path / "sc.npz")
-    out = tmp_path / "rve"
-    assert main(["mesh", str(tmp_path / "sc.npz"), "--out", str(out), "--quiet",
-                 "--set", "mesh.formats=['msh']", "--set", "mesh.relative_size=0.4",
-                 "--set", f"mesh.order={order}"]) == 0
+    out = unit_cell([[0.5, 0.5, 0.5]], 0.36, tmp_path, ["msh"], 0.4, order)
     mesh = mfem.Mesh(str(out / "mesh.msh"), 1, 1)
     report = json.loads((out / "mesh.json").read_text())
     assert mesh.GetNE() == report["n_elements"]

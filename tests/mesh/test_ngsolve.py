@@ -14,8 +14,7 @@ import json
 import numpy as np
 import pytest
 
-from rvegen.cli import main
-from rvegen.packing import Packing
+from tests.mesh.conftest import unit_cell
 from tests.mesh.test_calculix import FRACTION, _rayleigh
 
 ngsolve = pytest.importorskip("ngsolve", reason="NGSolve is in the 'solvers' extra "
@@ -26,13 +25,7 @@ ngsolve = pytest.importorskip("ngsolve", reason="NGSolve is in the 'solvers' ext
 def msh22(request, tmp_path_factory):
     folder = tmp_path_factory.mktemp(f"ng{request.param}")
     radius = (FRACTION * 3 / (4 * np.pi)) ** (1 / 3)
-    Packing.spheres(np.array([[0.5, 0.5, 0.5]]), np.array([radius]),
-                    box=np.array([[0, 0, 0], [1.0, 1.0, 1.0]]), periodic=(True, True, True),
-                    population_names=["grains"]).save(folder / "sc.npz")
-    out = folder / "rve"
-    assert main(["mesh", str(folder / "sc.npz"), "--out", str(out), "--quiet",
-                 "--set", "mesh.formats=['msh22']", "--set", "mesh.relative_size=0.3",
-                 "--set", f"mesh.order={request.param}"]) == 0
+    out = unit_cell([[0.5, 0.5, 0.5]], radius, folder, ["msh22"], 0.3, request.param)
     return out, request.param
 
 
