@@ -234,16 +234,15 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
         report["files"] = sorted(p.name for p in paths.values())
         report["seconds"] = time.perf_counter() - started
         write_json(staging / "mesh.json", report)
-        failed = check is not None and not report["certificate"]["ok"]
+        failure = mesh_failure(report)
         for name, content in (extra or {}).items():
             write_json(staging / name, content(report) if callable(content) else content)
-        folder.commit("mesh", staging, "failed" if failed else "done",
+        folder.commit("mesh", staging, "failed" if failure else "done",
                       {"seconds": report["seconds"]})
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-    if failed:
-        raise StageError("the mesh failed its certificate: "
-                         + "; ".join(report["certificate"]["failures"]))
+    if failure is not None:
+        raise StageError(failure)
     return report
 
 
@@ -335,14 +334,9 @@ def _run(scene: Scene, out: Path, folder: Any, progress: Any, stage_progress: An
         raise StageError("the packing failed its certificate: " + "; ".join(certificate["failures"]))
     failure: StageError | None = None
     if scene.mesh is not None:
-        def with_mesh(report: dict[str, Any]) -> dict[str, Any]:
-            document["timings"]["mesh"] = report["seconds"]
-            document["mesh"] = _mesh_summary(report)
-            return document
-
         try:
-            mesh_stage(result.packing, scene.mesh, out, scene.population_names,
-                       stage_progress, folder, {"metrics.json": with_mesh})
+            mesh_stage(result.packing, scene.mesh, out, scene.population_names, stage_progress,
+                       folder, {"metrics.json": lambda report: metrics_with_mesh(document, report)})
         except StageError as exc:
             document.pop("mesh", None)
             document["mesh_error"] = str(exc)
@@ -357,6 +351,27 @@ def _run(scene: Scene, out: Path, folder: Any, progress: Any, stage_progress: An
         build_report(out, folder=folder, metrics=document)
     if failure is not None:
         raise failure
+    return document
+
+
+def mesh_failure(report: dict[str, Any]) -> str | None:
+    """Why a written mesh is refused (its certificate's failures), or None."""
+    certificate = report.get("certificate")
+    if certificate is None or certificate["ok"]:
+        return None
+    return "the mesh failed its certificate: " + "; ".join(certificate["failures"])
+
+
+def metrics_with_mesh(document: dict[str, Any], report: dict[str, Any]) -> dict[str, Any]:
+    """``metrics.json`` after a mesh stage: the mesh's summary and time, or why it failed."""
+    document.pop("mesh", None)
+    document.pop("mesh_error", None)
+    failure = mesh_failure(report)
+    if failure is not None:
+        document["mesh_error"] = failure
+    else:
+        document.setdefault("timings", {})["mesh"] = report["seconds"]
+        document["mesh"] = _mesh_summary(report)
     return document
 
 

@@ -227,3 +227,25 @@ def test_mesh_limit_is_checked_on_the_packing(tmp_path, capsys):
                  "--set", "mesh.size=0.002", "--quiet"]) == 2
     assert "limits.elements" in capsys.readouterr().err
     assert not (tmp_path / "m").exists()
+
+
+def test_a_mesh_that_fails_its_certificate_is_kept_and_metrics_say_why(examples, tmp_path,
+                                                                      monkeypatch):
+    import rvegen.verify_mesh as verify_mesh
+
+    real = verify_mesh.certify_mesh_file
+
+    def failing(*args, **kwargs):
+        certificate = real(*args, **kwargs)
+        certificate.ok = False
+        certificate.failures = ["positive_volumes: injected"]
+        return certificate
+
+    monkeypatch.setattr(verify_mesh, "certify_mesh_file", failing)
+    assert main(["run", str(examples / "powder_bed_mesh.toml"), "--out", str(tmp_path),
+                 "--quiet", "--set", "mesh.formats=['vtu']"]) == 1
+    manifest = _one_run(tmp_path)
+    assert manifest["stages"]["mesh"]["status"] == "failed"
+    assert "mesh.vtu" in manifest["files"]  # kept for inspection
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    assert "injected" in metrics["mesh_error"] and "mesh" not in metrics

@@ -60,10 +60,11 @@ def execute(args: argparse.Namespace) -> int:
 
     from rvegen.cli.common import stage_printer
     from rvegen.errors import InputError
-    from rvegen.folder import RunFolder, read_manifest, sha256
+    from rvegen.folder import RunFolder, sha256
+    from rvegen.io import read_json
     from rvegen.limits import check_mesh
     from rvegen.packing import load_packing
-    from rvegen.pipeline import _mesh_summary, mesh_stage
+    from rvegen.pipeline import mesh_stage, metrics_with_mesh
     from rvegen.verify import certify
 
     spec, limits = _spec(args)
@@ -94,24 +95,13 @@ def execute(args: argparse.Namespace) -> int:
         if not folder.joined and inside:  # a packing with no run of ours around it: keep it
             with folder.stage("pack", "adopted") as staging:
                 shutil.copy2(source, staging / "packing.npz")
-        elif folder.joined and "metrics.json" in (read_manifest(out) or {}).get("files", {}):
-            import json
-
-            metrics = json.loads((out / "metrics.json").read_text(encoding="utf-8"))
-
-            def with_mesh(report: dict) -> dict:
-                metrics.pop("mesh_error", None)
-                metrics.setdefault("timings", {})["mesh"] = report["seconds"]
-                metrics["mesh"] = _mesh_summary(report)
-                return metrics
-
-            extra = {"metrics.json": with_mesh}
-        if not certificate.ok:
-            spec_forced = {"forced": True, "packing_certificate_failures": certificate.failures}
-        else:
-            spec_forced = {}
+        elif folder.joined and "metrics.json" in folder.manifest["files"]:  # type: ignore[index]
+            metrics = read_json(out / "metrics.json")
+            extra = {"metrics.json": lambda report: metrics_with_mesh(metrics, report)}
+        forced = {} if certificate.ok else {
+            "forced": True, "packing_certificate_failures": certificate.failures}
         report = mesh_stage(packing, spec, out, packing.population_names,
-                            stage_printer(args.quiet), folder, extra, spec_forced)
+                            stage_printer(args.quiet), folder, extra, forced)
     for warning in report.get("warnings", []):
         print(f"warning: {warning}", file=sys.stderr)
     if not args.quiet:
