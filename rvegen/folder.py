@@ -24,9 +24,9 @@ were made from the files it replaces.
 
 from __future__ import annotations
 
+import copy
 import datetime as _dt
 import hashlib
-import json
 import os
 import shutil
 import signal
@@ -77,14 +77,13 @@ def _stage_of(name: str) -> str | None:
 
 def read_manifest(folder: str | os.PathLike) -> dict[str, Any] | None:
     """The manifest of ``folder`` (None when there is none); an unreadable one is an InputError."""
+    from rvegen.io import read_json
+
     path = Path(folder) / MANIFEST
     if not path.is_file():
         return None
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"'{path}' is not a readable run manifest ({exc})") from exc
-    if not isinstance(document, dict) or not isinstance(document.get("files"), dict):
+    document = read_json(path, "run manifest")
+    if not isinstance(document.get("files"), dict):
         raise InputError(f"'{path}' is not a run manifest (no 'files' table)")
     return document
 
@@ -230,7 +229,7 @@ class RunFolder:
                 "state") == "complete":
             files = self.previous["files"]
             if all(files.get(name, {}).get("sha256") == digest for name, digest in self.join.items()):
-                self.manifest = json.loads(json.dumps(self.previous))
+                self.manifest = copy.deepcopy(self.previous)
                 self.joined = True
 
     def close(self) -> None:

@@ -10,7 +10,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
-__all__ = ["atomic_open", "write_json", "write_text"]
+__all__ = ["atomic_open", "read_json", "write_json", "write_text"]
 
 
 @contextmanager
@@ -46,3 +46,17 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
 def write_json(path: str | os.PathLike, data: Any) -> Path:
     """Write ``data`` as indented JSON, atomically."""
     return write_text(path, json.dumps(data, indent=2, allow_nan=False) + "\n")
+
+
+def read_json(path: str | os.PathLike, what: str = "JSON") -> dict[str, Any]:
+    """A JSON object from ``path``; anything else is an :class:`~rvegen.errors.InputError`."""
+    from rvegen.errors import InputError
+
+    path = Path(path)
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
+        raise InputError(f"'{path}' is not readable {what} ({exc})") from exc
+    if not isinstance(document, dict):
+        raise InputError(f"'{path}': expected a JSON object, got {type(document).__name__}")
+    return document

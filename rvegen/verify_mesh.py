@@ -18,7 +18,6 @@ Checks, each separate from the mesher's own bookkeeping:
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -222,14 +221,12 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     return certificate
 
 
-def _check_report(report: Any, where: Path) -> None:
+def _check_report(report: dict[str, Any], where: Path) -> None:
     """The entries of ``mesh.json`` the mesh check reads, each of the type it needs."""
     def bad(entry: str, expected: str) -> InputError:
-        got = report.get(entry) if isinstance(report, dict) else report
+        got = report.get(entry)
         return InputError(f"'{where}': entry '{entry}' expected {expected}, got {str(got)[:60]!r}")
 
-    if not isinstance(report, dict):
-        raise bad("(top)", "a JSON object")
     box = report.get("box")
     try:
         corners = np.asarray(box, dtype=np.float64)
@@ -265,10 +262,9 @@ def certify_mesh_file(path: str | Path, report: dict[str, Any] | None = None,
         if not report_path.is_file():
             raise InputError(f"'{report_path}' not found: the mesh check needs the report "
                              "written beside the mesh")
-        try:
-            report = json.loads(report_path.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, ValueError) as exc:
-            raise InputError(f"'{report_path}' is not readable JSON ({exc})") from exc
+        from rvegen.io import read_json
+
+        report = read_json(report_path)
         _check_report(report, report_path)
     try:
         mesh = meshio.read(path)

@@ -33,11 +33,11 @@ class _Log:
         self.started = self.last = time.perf_counter()
         self.every = every
 
-    def __call__(self, text: str, force: bool = False) -> None:
+    def __call__(self, text: str) -> None:
         import time
 
         now = time.perf_counter()
-        if force or now - self.last >= self.every:
+        if now - self.last >= self.every:
             self.last = now
             print(f"  [{now - self.started:7.1f} s] {text}", file=sys.stderr, flush=True)
 

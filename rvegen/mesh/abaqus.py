@@ -28,11 +28,12 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["write_inp", "periodic_masters", "set_name"]
+__all__ = ["write_inp", "write_surface_inp", "periodic_masters", "set_name"]
 
 _TYPES = {"tetra": "C3D4", "tetra10": "C3D10"}
 _FACES = ("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX")
@@ -51,6 +52,18 @@ def _lines(values: NDArray[np.int64], per_line: int = _PER_LINE) -> str:
     rows = [", ".join(str(int(v)) for v in values[k:k + per_line])
             for k in range(0, len(values), per_line)]
     return "\n".join(rows) + ("\n" if rows else "")
+
+
+def _node_lines(points: NDArray[np.float64], first: int = 1) -> str:
+    """``id, x, y, z`` per node, 12 significant digits (CalculiX reads 20 characters a field)."""
+    return "".join(f"{i}, {x:.12g}, {y:.12g}, {z:.12g}\n"
+                   for i, (x, y, z) in enumerate(points, start=first))
+
+
+def _element_lines(cells: NDArray[np.int64], first: int = 1) -> str:
+    """``id, node, node, ...`` per element, 1-based nodes."""
+    return "".join(f"{e}, " + ", ".join(str(int(v)) for v in row + 1) + "\n"
+                   for e, row in enumerate(cells, start=first))
 
 
 def face_nodes(points: NDArray[np.float64], box: NDArray[np.float64],
@@ -118,12 +131,9 @@ def write_inp(path: str | Path, points: NDArray[np.float64], cell_type: str,
              "** box " + " ".join(f"{v:.12g}" for v in box.ravel())
              + "; periodic " + " ".join("xyz"[a] for a in range(3) if periodic[a]) + "\n",
              "*NODE, NSET=NALL\n"]
-    ids = np.arange(1, n + 1)
-    parts.append("".join(f"{i}, {x:.12g}, {y:.12g}, {z:.12g}\n"
-                         for i, (x, y, z) in zip(ids, points)))
-    parts.append("".join(  # in the same block: some readers (meshio) take one *NODE block
-        f"{refs[a]}, {outside[0] + a:.12g}, {outside[1]:.12g}, {outside[2]:.12g}\n"
-        for a in range(3)))
+    # the reference nodes in the same block: some readers (meshio) take one *NODE block
+    references = outside + np.outer(np.arange(3), [1.0, 0.0, 0.0])  # REF a at x + a
+    parts.append(_node_lines(np.vstack([points, references])))
     parts.append("*NSET, NSET=REFNODES\n" + ", ".join(str(r) for r in refs) + "\n")
     for a, name in enumerate(("REFX", "REFY", "REFZ")):
         parts.append(f"*NSET, NSET={name}\n{refs[a]}\n")
@@ -134,12 +144,10 @@ def write_inp(path: str | Path, points: NDArray[np.float64], cell_type: str,
         label = labels[p] if p < len(labels) else f"phase_{p}"
         name = set_name(label)
         names.append(name)
-        rows = cells[phase == p] + 1
-        element_ids = np.arange(next_id, next_id + len(rows))
-        next_id += len(rows)
+        rows = cells[phase == p]
         parts.append(f"*ELEMENT, TYPE={element_type}, ELSET={name}\n")
-        parts.append("".join(f"{e}, " + ", ".join(str(int(v)) for v in row) + "\n"
-                             for e, row in zip(element_ids, rows)))
+        parts.append(_element_lines(rows, next_id))
+        next_id += len(rows)
     parts.append("*ELSET, ELSET=EALL\n" + ", ".join(names) + "\n")
     for name, nodes in face_nodes(points, box, tol).items():
         parts.append(f"*NSET, NSET={name}\n" + _lines(nodes + 1))
@@ -152,3 +160,24 @@ def write_inp(path: str | Path, points: NDArray[np.float64], cell_type: str,
             target.write_text(_equations(slaves, masters, crossed, refs, dofs))
             written.append(target)
     return written
+
+
+def write_surface_inp(path: str | Path, surface: Any) -> Path:
+    """The BEM surface (a meshio mesh of ``extract.surface_mesh``) as shell elements
+    ``S3``/``S6`` in ``ELSET=SURFACE``, with an ``ELSET`` per particle (``PARTICLE_<k>``)
+    and per box face."""
+    path = Path(path)
+    block = surface.cells[0]
+    kind = {"triangle": "S3", "triangle6": "S6"}[block.type]
+    particle = np.asarray(surface.cell_data["particle"][0])
+    face = np.asarray(surface.cell_data["box_face"][0])
+    ids = np.arange(1, len(block.data) + 1)
+    groups = {f"PARTICLE_{int(p)}": ids[particle == p] for p in np.unique(particle) if p >= 0}
+    groups |= {_FACES[int(f)]: ids[face == f] for f in np.unique(face) if 0 <= f < 6}
+    parts = ["*HEADING\nrvegen BEM surface: interfaces and box faces\n*NODE, NSET=NALL\n",
+             _node_lines(np.asarray(surface.points)),
+             f"*ELEMENT, TYPE={kind}, ELSET=SURFACE\n", _element_lines(block.data)]
+    parts += [f"*ELSET, ELSET={set_name(name)}\n" + _lines(members)
+              for name, members in groups.items()]
+    path.write_text("".join(parts))
+    return path

@@ -34,34 +34,14 @@ class Extracted:
     surface_face: NDArray[np.int64]
     surface_tags: NDArray[np.int64]
 
-    def volume_mesh(self, with_sets: bool = False, names: list[str] | None = None) -> Any:
-        """The volume mesh as a ``meshio.Mesh`` (cell sets per phase for Abaqus)."""
+    def volume_mesh(self) -> Any:
+        """The volume mesh as a ``meshio.Mesh`` with its phases as cell data."""
         import meshio
 
         # beside rvegen's own names, the one SfePy reads its material groups from
-        mesh = meshio.Mesh(self.points, [(self.volume_type, self.volume_cells)],
+        return meshio.Mesh(self.points, [(self.volume_type, self.volume_cells)],
                            cell_data={"phase": [self.phase], "particle": [self.particle],
                                       "mat_id": [self.phase.astype(np.int32)]})
-        if with_sets:
-            labels = ["matrix", *(names or [])]
-            for phase in np.unique(self.phase):
-                label = labels[phase] if phase < len(labels) else f"phase_{phase}"
-                mesh.cell_sets[label.replace(" ", "_")] = [np.flatnonzero(self.phase == phase)]
-        return mesh
-
-    def gmsh_mesh(self) -> Any:
-        """Volume cells with gmsh's tags, for MSH 2.2 written by meshio.
-
-        ``gmsh:physical`` is ``phase + 1`` and ``gmsh:geometrical`` is
-        ``particle + 2`` (1 for the matrix); ``phase`` and ``particle`` are
-        element data. (meshio cannot write element data on mixed blocks in MSH
-        2.2, so the box-face triangles are in ``mesh.msh`` and ``surface.*``.)
-        """
-        import meshio
-
-        return meshio.Mesh(self.points, [(self.volume_type, self.volume_cells)], cell_data={
-            "phase": [self.phase], "particle": [self.particle],
-            "gmsh:physical": [self.phase + 1], "gmsh:geometrical": [self.particle + 2]})
 
     def surface_mesh(self) -> Any:
         """Every interface and box face as triangles tagged with their particle."""

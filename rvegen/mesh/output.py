@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from rvegen.io import write_json
-from rvegen.mesh.abaqus import write_inp
+from rvegen.mesh.abaqus import write_inp, write_surface_inp
 from rvegen.mesh.mesher import MeshResult
 
 __all__ = ["write_mesh", "FILE_NAMES"]
@@ -58,31 +58,6 @@ def _title(report: dict[str, Any]) -> str:
             f"{report.get('order')}, phases " + ", ".join(report.get("phase_names", [])))
 
 
-def _surface_inp(surface: Any, path: Path) -> None:
-    """The BEM surface as shell elements (S3, S6), an ELSET per particle and per box face."""
-    from rvegen.mesh.abaqus import set_name
-
-    block = surface.cells[0]
-    kind = {"triangle": "S3", "triangle6": "S6"}[block.type]
-    particle = np.asarray(surface.cell_data["particle"][0])
-    face = np.asarray(surface.cell_data["box_face"][0])
-    lines = ["*HEADING", "rvegen BEM surface: interfaces and box faces", "*NODE, NSET=NALL"]
-    lines += [f"{i}, {x:.12g}, {y:.12g}, {z:.12g}" for i, (x, y, z)
-              in enumerate(np.asarray(surface.points), start=1)]
-    lines.append(f"*ELEMENT, TYPE={kind}, ELSET=SURFACE")
-    lines += [f"{e}, " + ", ".join(str(int(v) + 1) for v in row)
-              for e, row in enumerate(block.data, start=1)]
-    ids = np.arange(1, len(block.data) + 1)
-    groups = {f"PARTICLE_{int(p)}": ids[particle == p] for p in np.unique(particle) if p >= 0}
-    names = ("XMIN", "XMAX", "YMIN", "YMAX", "ZMIN", "ZMAX")
-    groups |= {names[int(f)]: ids[face == f] for f in np.unique(face) if 0 <= f < 6}
-    for name, members in groups.items():
-        lines.append(f"*ELSET, ELSET={set_name(name)}")
-        lines += [", ".join(str(int(v)) for v in members[k:k + 8])
-                  for k in range(0, len(members), 8)]
-    path.write_text("\n".join(lines) + "\n")
-
-
 def write_mesh(result: MeshResult, out: str | os.PathLike,
                report: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write every requested format and the report; returns the paths by role."""
@@ -91,14 +66,11 @@ def write_mesh(result: MeshResult, out: str | os.PathLike,
     written: dict[str, Path] = {}
     extracted = result.extracted
     volume = extracted.volume_mesh()
-    with_sets = extracted.volume_mesh(with_sets=True, names=result.names)
     surface = extracted.surface_mesh()
     for fmt in result.spec.formats:
         name = FILE_NAMES[fmt][0]
-        if fmt in result.msh:
+        if fmt in result.msh:  # msh and msh22, written by gmsh itself
             (out / name).write_bytes(result.msh[fmt])
-        elif fmt == "msh22":
-            _write_meshio(extracted.gmsh_mesh(), out / name, fmt)
         elif fmt == "inp":
             report_ = report if report is not None else result.report
             paths = write_inp(out / name, extracted.points, extracted.volume_type,
@@ -108,10 +80,10 @@ def write_mesh(result: MeshResult, out: str | os.PathLike,
             for extra in paths[1:]:
                 written[extra.name] = extra
         else:
-            _write_meshio(with_sets if fmt == "inp" else volume, out / name, fmt)
+            _write_meshio(volume, out / name, fmt)
         written[f"mesh.{fmt}"] = out / name
         if fmt == "inp":
-            _surface_inp(surface, out / _surface_name(fmt))
+            write_surface_inp(out / _surface_name(fmt), surface)
         else:
             surface_mesh = _gmsh_tags(extracted.surface_mesh()) if fmt.startswith("msh") \
                 else surface

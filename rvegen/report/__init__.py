@@ -12,6 +12,7 @@ holding it in full, so the two are checked equal.
 
 from __future__ import annotations
 
+import copy
 import html
 import json
 import os
@@ -22,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from rvegen.io import write_text
+from rvegen.io import read_json, write_text
 
 __all__ = ["build_report"]
 
@@ -236,18 +237,6 @@ border:1px solid #e57373}.warn{background:#fff3cd;border:1px solid #e0c060;paddi
 pre{background:#f6f6f6;padding:0.8em;overflow:auto}"""
 
 
-def _read_json(path: Path) -> dict:
-    from rvegen.errors import InputError
-
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
-        raise InputError(f"'{path}' is not readable JSON ({exc})") from exc
-    if not isinstance(document, dict):
-        raise InputError(f"'{path}': expected a JSON object, got {type(document).__name__}")
-    return document
-
-
 def build_report(out: str | os.PathLike, *, folder: Any = None,
                  metrics: dict | None = None) -> Path:
     """Write ``out/report.html`` and ``out/figures/*.png`` from the files in ``out``.
@@ -280,15 +269,11 @@ def build_report(out: str | os.PathLike, *, folder: Any = None,
                 raise InputError(f"'{out}' changed while the report was starting; run it again")
             return build_report(out, folder=owned)
     started = time.perf_counter()
-    metrics_path = out / "metrics.json"
-    if metrics is None:
-        if not metrics_path.is_file():
-            raise InputError(f"'{metrics_path}' not found: run 'rvegen pack' or 'rvegen run' first")
-        metrics = _read_json(metrics_path)
-    metrics = json.loads(json.dumps(metrics))  # a copy: the report adds its own time
+    # a copy either way: the report adds its own time
+    metrics = read_json(out / "metrics.json") if metrics is None else copy.deepcopy(metrics)
     packing = load_packing(out / "packing.npz")
     mesh_json = out / "mesh.json"
-    mesh_report = _read_json(mesh_json) if mesh_json.is_file() else None
+    mesh_report = read_json(mesh_json) if mesh_json.is_file() else None
     staging = folder.staging("report")
     try:
         try:
