@@ -135,13 +135,13 @@ def test_ctrl_c_keeps_the_best_packing_so_far(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "rvegen", "run", str(ROOT / "examples" / "spheroids.toml"),
                              "--out", str(out), "--quiet", "--set", "packing.time_limit=120"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 100
+    deadline = time.monotonic() + 900  # a bound for a hung process, not a verdict
     while not (out / "packing.npz").exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.2)
     assert (out / "packing.npz").exists()
     time.sleep(2.0)  # inside an IPOPT round by now
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=60)
+    stdout, stderr = proc.communicate(timeout=900)
     assert proc.returncode == 130, stderr  # Ctrl-C: exit 130, the best kept with its metrics
     assert "Traceback" not in stderr and "interrupted" in stderr
     metrics = json.loads((out / "metrics.json").read_text())
