@@ -124,21 +124,29 @@ scene = parse_scene({"container": {"size": [width, width, height]},
                      "population": [{"radius": 1.0}], "packing": {"seed": 1}})
 packing, _ = deposit(scene.container, scene.populations, scene.packing)
 clock = time.perf_counter()
-result = mesh_packing(packing, MeshSpec(contacts=contacts, formats=("vtu",)))
+spec = MeshSpec(contacts=contacts, formats=("vtu",), neck_radius=0.1)
+result = mesh_packing(packing, spec)
 seconds = time.perf_counter() - clock
+from rvegen.verify_mesh import certify_mesh
+report = result.report
+clock = time.perf_counter()
+certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                           report["expected_phase_volumes"], report["volume_tolerance"],
+                           report["phase_names"])
 print(json.dumps({"n": packing.n, "seconds": seconds, "n_elements": result.report["n_elements"],
                   "timings": result.report["timings"], "quality": result.report["quality"],
+                  "certified": certificate.ok, "certificate_seconds": time.perf_counter() - clock,
                   "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
-def scaling(sizes: list[tuple[float, float]], contacts: str = "gap") -> list[dict]:
+def scaling(sizes: list[tuple[float, float, str]]) -> list[dict]:
     out = []
-    for width, height in sizes:
+    for width, height, contacts in sizes:
         done = subprocess.run([sys.executable, "-c", _CHILD, str(width), str(height), contacts],
                               capture_output=True, text=True, check=True)
-        out.append(json.loads(done.stdout.strip().splitlines()[-1]) | {"width": width,
-                                                                        "height": height})
+        out.append(json.loads(done.stdout.strip().splitlines()[-1])
+                   | {"width": width, "height": height, "contacts": contacts})
         print("scaling", out[-1]["n"], out[-1]["seconds"], out[-1]["peak_mib"], flush=True)
     return out
 
@@ -227,15 +235,22 @@ def write_markdown(data: dict) -> Path:
               f"{comp['ratio_with_quality']:.2f}; writing VTU takes a further "
               f"{comp['runs']['rvegen'][0]['export_seconds']:.2f} s.", "",
               "## Scaling with the number of particles", "",
-              "Drop-and-roll monosize beds (r = 1, height as given), `contacts = \"gap\"`, "
-              "h = r/2, HXT, each in a fresh process.", "",
-              "| spheres | cell | elements | seconds | geometry | 2-D | 3-D | peak memory (MiB) "
-              "| SICN min / median |", "|---|---|---|---|---|---|---|---|---|"]
+              "Drop-and-roll monosize beds (r = 1, height as given), `contacts = \"gap\"` (2 %) "
+              "or `\"neck\"` (neck radius 0.1 r), h = r/2, HXT, each in a fresh process; "
+              "seconds are the mesh stage, the certificate is timed apart. Targets: the "
+              "paper's bed (about 2,800 spheres) with necks in under 5 minutes, 10,000 "
+              "spheres with gaps in under 20 minutes and 16 GiB.", "",
+              "| spheres | contacts | cell | elements | seconds | geometry | 2-D | 3-D | "
+              "certificate s | certified | peak memory (MiB) | SICN min / median |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in data["scaling"]:
         t, q = row["timings"], row["quality"]["minSICN"]
-        lines.append(f"| {row['n']} | {row['width']:g} × {row['width']:g} × {row['height']:g} | "
+        lines.append(f"| {row['n']} | {row.get('contacts', 'gap')} | {row['width']:g} × "
+                     f"{row['width']:g} × {row['height']:g} | "
                      f"{row['n_elements']:,} | {row['seconds']:.1f} | {t['geometry']:.1f} | "
-                     f"{t['mesh_2d']:.1f} | {t['mesh_3d']:.1f} | {row['peak_mib']:.0f} | "
+                     f"{t['mesh_2d']:.1f} | {t['mesh_3d']:.1f} | "
+                     f"{row.get('certificate_seconds', float('nan')):.1f} | "
+                     f"{row.get('certified', '—')} | {row['peak_mib']:.0f} | "
                      f"{q['min']:.3f} / {q['median']:.3f} |")
     lines += ["", "## Convergence", "",
               "![convergence](figures/mesh_convergence.png)", "",
@@ -248,6 +263,10 @@ def write_markdown(data: dict) -> Path:
                      f"{k} |")
     lines.append("")
     path = DOCS / "meshing_benchmarks.md"
+    text = path.read_text() if path.exists() else ""
+    start, end = text.find("<!-- contact-quality -->"), text.find("<!-- /contact-quality -->")
+    if 0 <= start < end:  # the section pipelines/contact_quality.py writes stays
+        lines += [text[start:end + len("<!-- /contact-quality -->")], ""]
     path.write_text("\n".join(lines))
     return path
 
@@ -265,9 +284,10 @@ def main() -> None:
     data["comparison"] = comparison(args.n)
     print("comparison", data["comparison"]["median_seconds"], data["comparison"]["ratio"],
           flush=True)
-    sizes = [(8.0, 6.0), (12.0, 8.0), (16.0, 10.0), (20.0, 12.0)]
-    if args.full_bed:
-        sizes.append((20.0, 50.0))
+    sizes = [(w, h, c) for c in ("gap", "neck")
+             for w, h in ((8.0, 6.0), (12.0, 8.0), (16.0, 10.0), (20.0, 12.0))]
+    if args.full_bed:  # the paper's bed, with gaps and with necks; 10,000 spheres with gaps
+        sizes += [(20.0, 50.0, "gap"), (20.0, 50.0, "neck"), (40.0, 45.0, "gap")]
     if args.reuse_scaling:
         data["scaling"] = load_json("benchmark_mesh")["scaling"]
     else:

@@ -12,6 +12,8 @@ box faces ``xmin`` ... ``zmax``.
 from __future__ import annotations
 
 import itertools
+import os
+import tempfile
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -90,9 +92,16 @@ def _with_necks(occ: Any, tag: int, center, radius: float,
         return tag
     tools = []
     for plane, axis in cuts:
-        cap = 1.01 * radius
+        # a cylinder just wider than the cap it removes: caps of different necks
+        # barely meet, so the cut costs about the same per neck however many there are
+        # (a cylinder as wide as the sphere made every tool cross every other:
+        # 47 necks of a large sphere among small ones took 50 s)
+        offset = float(np.dot(plane - center, axis))
+        height = radius - offset
+        disk = np.sqrt(max(0.0, radius**2 - offset**2)) if offset >= 0.0 else radius
         tools.append((3, occ.addCylinder(*(float(v) for v in plane),
-                                         *(float(v) for v in axis * cap), cap)))
+                                         *(float(v) for v in axis * 1.05 * height),
+                                         1.05 * disk + 1e-3 * radius)))
     cut, _ = occ.cut([(3, tag)], tools)
     if len(cut) != 1:
         raise RuntimeError(f"cutting a sphere on its neck planes gave {len(cut)} solids")
@@ -113,7 +122,19 @@ def _image_shifts(lo: NDArray, hi: NDArray, box: NDArray, periodic: NDArray) -> 
     return [np.array(s, dtype=float) * size for s in itertools.product(*ranges)]
 
 
-def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]], dict[int, int]]:
+#: particles built per scratch model (see :func:`_particle_solids`)
+BATCH = 100
+
+
+def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int]], dict[int, int]]:
+    """Every particle's solid (its pieces, when it crosses the box) in the current model.
+
+    Each boolean gmsh runs costs time in proportion to the entities already in
+    the model (900 neck-cut spheres built in one model: 6 ms each for the first
+    hundred, 38 ms for the ninth). The particles are therefore built
+    :data:`BATCH` at a time in a scratch model, written as BREP and read into
+    the model, which keeps the cost per particle flat.
+    """
     bodies = prepared.bodies
     cuts: dict[int, list[tuple[NDArray, NDArray]]] = {}
     for neck in prepared.necks:
@@ -121,25 +142,50 @@ def _particle_solids(occ: Any, prepared: Prepared) -> tuple[list[tuple[int, int]
         cuts.setdefault(neck.second, []).append((neck.plane + neck.shift, -neck.axis))
     reach = bounding_radius(bodies)
     frames = pole_frames(prepared)
-    tools, owner = [], {}
-    for k in range(bodies.n):
-        lo = bodies.center[k] - reach[k] * (1 + 1e-9)
-        hi = bodies.center[k] + reach[k] * (1 + 1e-9)
-        shifts = _image_shifts(lo, hi, prepared.box, bodies.periodic)
-        if not shifts:
-            continue
-        base = _solid(occ, int(bodies.kind[k]), bodies.center[k], bodies.rotation[k],
-                      bodies.dims[k], frames[k])
-        base = _with_necks(occ, base, bodies.center[k], float(bodies.dims[k, 0]),
-                           cuts.get(k, []))
-        if len(shifts) == 1 and not np.any(shifts[0]) and _inside(lo, hi, prepared.box):
-            pieces = [base]
-        else:
-            pieces = _periodic_pieces(occ, base, shifts, prepared.box, bodies.periodic)
-        for tag in pieces:
-            tools.append((3, tag))
-            owner[tag] = k
+    main = gmsh.model.getCurrent()
+    tools: list[tuple[int, int]] = []
+    owner: dict[int, int] = {}
+    with tempfile.TemporaryDirectory(prefix="rvegen-occ-") as scratch:
+        for start in range(0, bodies.n, BATCH):
+            gmsh.model.add(f"{main}-scratch")
+            occ = gmsh.model.occ
+            made: list[tuple[int, int]] = []  # (scratch tag, particle)
+            for k in range(start, min(start + BATCH, bodies.n)):
+                lo = bodies.center[k] - reach[k] * (1 + 1e-9)
+                hi = bodies.center[k] + reach[k] * (1 + 1e-9)
+                shifts = _image_shifts(lo, hi, prepared.box, bodies.periodic)
+                if not shifts:
+                    continue
+                base = _solid(occ, int(bodies.kind[k]), bodies.center[k], bodies.rotation[k],
+                              bodies.dims[k], frames[k])
+                base = _with_necks(occ, base, bodies.center[k], float(bodies.dims[k, 0]),
+                                   cuts.get(k, []))
+                if len(shifts) == 1 and not np.any(shifts[0]) and _inside(lo, hi, prepared.box):
+                    pieces = [base]
+                else:
+                    pieces = _periodic_pieces(occ, base, shifts, prepared.box, bodies.periodic)
+                made += [(tag, k) for tag in pieces]
+            occ.synchronize()
+            centres = np.array([occ.getCenterOfMass(3, t) for t, _ in made]).reshape(-1, 3)
+            masses = np.array([occ.getMass(3, t) for t, _ in made])
+            path = os.path.join(scratch, f"batch{start}.brep")
+            if made:
+                gmsh.write(path)
+            gmsh.model.remove()
+            gmsh.model.setCurrent(main)
+            if not made:
+                continue
+            imported = [t for d, t in gmsh.model.occ.importShapes(path) if d == 3]
+            tools += _match_imported(gmsh, imported, centres, masses, [k for _, k in made], owner)
     return tools, owner
+
+
+def _match_imported(gmsh: Any, imported: list[int], centres: NDArray, masses: NDArray,
+                    particles: list[int], owner: dict[int, int]) -> list[tuple[int, int]]:
+    """Give each solid read back from a batch its particle."""
+    for tag, i in zip(imported, _match(gmsh, imported, centres, masses)):
+        owner[int(tag)] = particles[int(i)]
+    return [(3, int(t)) for t in imported]
 
 
 def _inside(lo: NDArray, hi: NDArray, box: NDArray) -> bool:
@@ -159,12 +205,9 @@ def _periodic_pieces(occ: Any, base: int, shifts: list[NDArray], box: NDArray,
     cut curve twice: for an ellipsoid, a B-spline, OpenCASCADE gave faces up to
     10 % apart in area, which no periodic matching can pair.)
     """
-    size = box[1] - box[0]
-    far = 10.0 * float(np.max(size))
     cells = []
     for shift in shifts:
-        lo = np.where(periodic, box[0] - shift, box[0] - far)
-        hi = np.where(periodic, box[1] - shift, box[1] + far)
+        lo, hi = box[0] - shift, box[1] - shift  # shifts are zero along closed axes
         cells.append((3, occ.addBox(*(float(v) for v in lo), *(float(v) for v in hi - lo))))
     _, children = occ.fragment([(3, base)], cells)
     pieces = [tag for _, tag in children[0]]
@@ -260,26 +303,86 @@ def build_model(gmsh: Any, prepared: Prepared, model: Model | None = None) -> Mo
     box = prepared.box
     size = box[1] - box[0]
     box_tag = occ.addBox(*(float(v) for v in box[0]), *(float(v) for v in size))
-    tools, owner = _particle_solids(occ, prepared)
-    _, children = occ.fragment([(3, box_tag)], tools)
-    occ.synchronize()
-    model = model if model is not None else Model()
-    model.n_images = len(tools)
+    tools, owner = _particle_solids(gmsh, prepared)
+    # every piece now lies in the box; with a contact effect no two of them cross
+    # (gaps part them, necks share whole flat disks): they and the box only touch
+    # on coincident faces, which OpenCASCADE's gluing mode joins without
+    # intersecting every face with every other
+    glue = prepared.report.get("contacts") in ("gap", "neck")
+    gmsh.option.setNumber("Geometry.OCCBooleanGlue", 1 if glue else 0)
+    try:
+        _, children = occ.fragment([(3, box_tag)], tools, removeObject=False,
+                                   removeTool=False)
+    finally:
+        gmsh.option.setNumber("Geometry.OCCBooleanGlue", 0)
+    particle: dict[int, int] = {}
     for (_, tool), pieces in zip(tools, children[1:]):
         for _, volume in pieces:
-            model.volume_particle.setdefault(volume, owner[tool])
-    inside = {volume for _, volume in children[0]}  # the pieces of the box itself
-    for _, volume in gmsh.model.getEntities(3):
-        if volume not in inside:
-            occ.remove([(3, volume)], recursive=True)
-            model.volume_particle.pop(volume, None)
-    occ.synchronize()
+            particle.setdefault(volume, owner[tool])
+    inside = [volume for _, volume in children[0]]  # the box's pieces: matrix and particles
+    tags = _keep_only(gmsh, inside)
+    model = model if model is not None else Model()
+    model.n_images = len(tools)
+    for old, new in zip(inside, tags):
+        model.volume_particle[new] = particle.get(old, -1)
     for _, volume in gmsh.model.getEntities(3):
         model.volume_particle.setdefault(volume, -1)
         model.cad_volume[volume] = float(occ.getMass(3, volume))
     model.face_surfaces = _faces(gmsh, box)
     model.periodic_pairs = _periodic_pairs(gmsh, model.face_surfaces, box, prepared.bodies.periodic)
     return model
+
+
+def _keep_only(gmsh: Any, volumes: list[int]) -> list[int]:
+    """Make ``volumes`` (and what bounds them) the whole model; returns their new tags.
+
+    The fragment kept its inputs: removing them from gmsh's model costs, per
+    entity, a scan of every entity of the dimension above (1,000 touching
+    cubes: 4 s to fragment, 96 s to remove what it replaced). Instead the
+    volumes kept are written as one BREP (shared faces stay shared) and read
+    into a fresh model, in the same order.
+    """
+    occ = gmsh.model.occ
+    occ.synchronize()
+    centres = np.array([occ.getCenterOfMass(3, t) for t in volumes]).reshape(-1, 3)
+    masses = np.array([occ.getMass(3, t) for t in volumes])
+    gmsh.model.setVisibility(gmsh.model.getEntities(), 0)
+    gmsh.model.setVisibility([(3, t) for t in volumes], 1, recursive=True)
+    name = gmsh.model.getCurrent()
+    with tempfile.TemporaryDirectory(prefix="rvegen-occ-") as scratch:
+        path = os.path.join(scratch, "model.brep")
+        gmsh.option.setNumber("Geometry.OCCExportOnlyVisible", 1)
+        try:
+            gmsh.write(path)
+        finally:
+            gmsh.option.setNumber("Geometry.OCCExportOnlyVisible", 0)
+        gmsh.model.remove()
+        gmsh.model.add(name)
+        gmsh.model.setCurrent(name)
+        imported = [t for d, t in occ.importShapes(path) if d == 3]
+    occ.synchronize()
+    index = _match(gmsh, imported, centres, masses)
+    tags = [0] * len(volumes)
+    for tag, i in zip(imported, index):
+        tags[int(i)] = int(tag)
+    return tags
+
+
+def _match(gmsh: Any, imported: list[int], centres: NDArray, masses: NDArray) -> NDArray:
+    """For each solid read back from BREP, the row of ``centres``/``masses`` it was."""
+    if len(imported) != len(centres):
+        raise RuntimeError(f"{len(centres)} solids written as BREP read back as {len(imported)}")
+    from scipy.spatial import cKDTree
+
+    def key(c: NDArray, m: NDArray) -> NDArray:
+        return np.c_[c, np.cbrt(np.abs(m))]
+
+    back = key(np.array([gmsh.model.occ.getCenterOfMass(3, t) for t in imported]).reshape(-1, 3),
+               np.array([gmsh.model.occ.getMass(3, t) for t in imported]))
+    _, index = cKDTree(key(centres, masses)).query(back)
+    if len(set(index.tolist())) != len(index):
+        raise RuntimeError("solids read back from BREP could not be told apart")
+    return index
 
 
 def particles_of(gmsh: Any, model: Model, dim: int, tag: int) -> list[int]:

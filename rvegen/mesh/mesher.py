@@ -189,7 +189,12 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         # the boundary (4 x the elements for the same quality). Elsewhere it stays: it
         # resolves the small circles where a box face grazes a sphere (order 2 needs them)
         gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", 0)
-    if spec.contact_refinement < 1.0:
+    if prepared.necks:
+        # sizes extend from the surfaces into the volumes, not from the curves across the
+        # surfaces: the small rim circles set the size of every sphere face they bound
+        # (a bed of 60 spheres at h = r / 2: 382,000 elements, 64,000 so)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", -3)
+    if spec.contacts is not None and spec.contact_refinement < 1.0:
         finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
     swept: list[float] = []  # volume the straightened quadratic edges may have moved

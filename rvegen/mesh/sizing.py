@@ -1,21 +1,25 @@
 """Element sizes where the scene names a contact effect, as gmsh fields.
 
-- **Necks**: the matrix meets each neck disk in a wedge along its rim. Its
-  angle is fixed by the neck (about ``2 atan(f)``), so elements there need not
-  be tiny, but they must not be larger than the wedge is wide a little way
-  off the rim. A Distance field on the rim curves drives a Threshold field:
-  ``s_rim = min(h, a / 2)`` on the rim (a the neck radius), growing to ``h``
-  over ``h - s_rim``.
-- **Gaps**: between two spheres opened by ``gap`` the matrix is a lens,
-  ``t(rho) = g + rho^2 / r`` thick at distance ``rho`` from the axis of the
-  pair. Elements follow ``1.5 t``: a Threshold on the distance to the gap's
-  midpoint (a free model point, not part of the mesh) from ``1.5 g`` at
-  ``sqrt(r g)`` to ``h`` at ``sqrt(r h / 1.5)``. Pairs are grouped by their
-  gap and radius (within a factor of 2), one field per group.
+At a contact the matrix between two spheres is a lens: ``t`` thick at a
+distance from the contact, and elements follow ``1.5 t`` (``LENS_FACTOR``),
+so none is asked to span a gap much thinner than itself. Near their axis two
+spheres of radii r1, r2 part as ``rho^2 / R``, ``1 / R = (1 / r1 + 1 / r2) / 2``.
 
-Every field is evaluated inside gmsh; the background field is the minimum of
-them. Nothing here adds model entities that the mesh uses, so periodic
-constraints are untouched.
+- **Necks**: at distance ``d`` from a rim of radius ``a`` the matrix wedge is
+  ``t = (2 a d + d^2) / R`` thick. A Distance field on the rim curves drives a
+  MathEval field ``a / 2 + 1.5 t``.
+- **Gaps**: the lens is ``t = g + rho^2 / R`` thick; a Distance field on the
+  gap's midpoint (a free model point, not part of the mesh) drives ``1.5 t``.
+
+They are installed with ``contact_refinement < 1`` only. Measured, they
+multiply the elements by 2 to 5 and do not lift the worst element
+(docs/meshing_benchmarks.md).
+
+Contacts are grouped by their neck radius or gap and by ``R`` (within a factor
+of 2), one field per group with the group's smallest values, and
+``contact_refinement`` scales every size. Every field is evaluated inside
+gmsh; the background field is their minimum. Nothing here adds model entities
+that the mesh uses, so periodic constraints are untouched.
 """
 
 from __future__ import annotations
@@ -30,30 +34,30 @@ from rvegen.mesh.effects import Prepared
 __all__ = ["contact_fields"]
 
 
-def _threshold(gmsh: Any, distance: int, size_min: float, size_max: float, dist_min: float,
-               dist_max: float) -> int:
-    field = gmsh.model.mesh.field
-    threshold = field.add("Threshold")
-    field.setNumber(threshold, "InField", distance)
-    field.setNumber(threshold, "SizeMin", size_min)
-    field.setNumber(threshold, "SizeMax", size_max)
-    field.setNumber(threshold, "DistMin", dist_min)
-    field.setNumber(threshold, "DistMax", max(dist_max, dist_min * (1 + 1e-6) + 1e-12))
-    return threshold
-
-
-def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, float]:
-    """Curves of the model on a neck rim, with that neck's radius."""
+def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]:
+    """Curves of the model on a neck rim, with that neck's radius and lens radius."""
     box, periodic = prepared.box, prepared.bodies.periodic
     length = box[1] - box[0]
-    found: dict[int, float] = {}
+    radius = prepared.bodies.radius
+    found: dict[int, tuple[float, float]] = {}
     for neck in prepared.necks:
+        lens = _lens_radius(float(radius[neck.first]), float(radius[neck.second]))
         half = neck.radius * np.sqrt(np.maximum(0.0, 1.0 - neck.axis**2)) + 1e-6 * neck.radius
         for shift in _copies(neck.plane, half, box, periodic, length):
             lo, hi = neck.plane - half + shift, neck.plane + half + shift
             for _, tag in gmsh.model.getEntitiesInBoundingBox(*lo, *hi, 1):
-                found[int(tag)] = min(found.get(int(tag), np.inf), neck.radius)
+                a, r = found.get(int(tag), (np.inf, np.inf))
+                found[int(tag)] = (min(a, neck.radius), min(r, lens))
     return found
+
+
+def _lens_radius(r1: float, r2: float) -> float:
+    """Radius of the sphere whose gap to a plane grows as that between the two spheres.
+
+    Near their axis two spheres of radii r1 and r2 part as ``rho^2 / R`` with
+    ``1 / R = (1 / r1 + 1 / r2) / 2``.
+    """
+    return 2.0 / (1.0 / r1 + 1.0 / r2)
 
 
 def _copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
@@ -70,27 +74,55 @@ def _copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
     return shifts
 
 
+#: elements follow this multiple of the matrix's local thickness at a contact
+LENS_FACTOR = 1.5
+
+
+def _size_field(gmsh: Any, distance: int, expression: str) -> int:
+    """A MathEval field of the distance field ``distance`` (``D`` in ``expression``)."""
+    field = gmsh.model.mesh.field
+    tag = field.add("MathEval")
+    field.setString(tag, "F", expression.replace("D", f"F{distance}"))
+    return tag
+
+
+def _classes(values: NDArray) -> NDArray:
+    """Values within a factor of 2 share a class."""
+    return np.floor(np.log2(values / values.min()))
+
+
 def _neck_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tuple[list[int], float]:
+    """Sizes that follow the matrix wedge at each neck rim.
+
+    At distance ``d`` from a rim of radius ``a`` the matrix between the two
+    spheres is ``t = (2 a d + d^2) / R`` thick (R from :func:`_lens_radius`);
+    elements follow ``s_rim + 1.5 t`` with ``s_rim = a / 2``, both times
+    ``factor``. Rims are grouped by ``a`` and ``R`` within a factor of 2; each
+    group takes its smallest ``a`` and ``R``.
+    """
     rims = _rim_curves(gmsh, prepared)
     if not rims:
         return [], size
+    tags = np.array(sorted(rims))
+    a = np.array([rims[t][0] for t in tags])
+    lens = np.array([rims[t][1] for t in tags])
+    key = _classes(a) * 64 + _classes(lens)
     fields, finest = [], size
-    radii = np.array(sorted(set(rims.values())))
-    classes = np.floor(np.log2(radii / radii.min()))  # neck radii within a factor of 2
-    for level in np.unique(classes):
-        a = float(radii[classes == level].min())
-        curves = sorted(t for t, r in rims.items() if np.floor(np.log2(r / radii.min())) == level)
-        s_rim = min(size, 0.5 * a * factor)
+    for level in np.unique(key):
+        members = key == level
+        a_min, r_min = float(a[members].min()), float(lens[members].min())
+        s_rim = min(size, 0.5 * a_min * factor)
         finest = min(finest, s_rim)
         distance = gmsh.model.mesh.field.add("Distance")
-        gmsh.model.mesh.field.setNumbers(distance, "CurvesList", curves)
+        gmsh.model.mesh.field.setNumbers(distance, "CurvesList", tags[members].tolist())
         gmsh.model.mesh.field.setNumber(distance, "Sampling", 32)
-        fields.append(_threshold(gmsh, distance, s_rim, size, 0.0, size - s_rim))
+        fields.append(_size_field(gmsh, distance, f"{s_rim!r} + {LENS_FACTOR * factor!r} * "
+                                                  f"(2 * {a_min!r} * D + D * D) / {r_min!r}"))
     return fields, finest
 
 
 def _gap_pairs(prepared: Prepared, size: float) -> tuple[NDArray, NDArray, NDArray]:
-    """Midpoints, gaps and the smaller radius of sphere pairs closer than ``size``."""
+    """Midpoints, gaps and lens radii of sphere pairs closer than ``size``."""
     from rvegen.neighbours import neighbour_pairs
 
     bodies = prepared.bodies
@@ -107,31 +139,39 @@ def _gap_pairs(prepared: Prepared, size: float) -> tuple[NDArray, NDArray, NDArr
     first, second, separation, gap = first[close], second[close], separation[close], gap[close]
     direction = -separation / np.linalg.norm(separation, axis=1)[:, None]  # from first to second
     middle = bodies.center[first] + direction * (r[first] + 0.5 * gap)[:, None]
-    return middle, gap, np.minimum(r[first], r[second])
+    return middle, gap, 2.0 / (1.0 / r[first] + 1.0 / r[second])
 
 
 def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tuple[list[int], float]:
+    """Sizes that follow the lens of matrix between two spheres parted by a gap.
+
+    At distance ``d`` from the gap's midpoint the lens is ``t = g + d^2 / R``
+    thick; elements follow ``1.5 t`` times ``factor``. The midpoints are free
+    model points, not part of the mesh. Pairs are grouped by ``g`` and ``R``
+    within a factor of 2; each group takes its smallest.
+    """
     middle, gap, radius = _gap_pairs(prepared, size)
     if not len(gap):
         return [], size
     box, periodic = prepared.box, prepared.bodies.periodic
     length = box[1] - box[0]
     fields, finest = [], size
-    key = np.floor(np.log2(gap / gap.min())) * 64 + np.floor(np.log2(radius / radius.min()))
+    key = _classes(gap) * 64 + _classes(radius)
     for level in np.unique(key):
         members = key == level
         g, r = float(gap[members].min()), float(radius[members].min())
+        reach = np.full(3, np.sqrt(r * size / LENS_FACTOR))  # where the lens size reaches h
         points = []
         for centre in middle[members]:
-            for shift in _copies(centre, np.full(3, np.sqrt(r * size)), box, periodic, length):
+            for shift in _copies(centre, reach, box, periodic, length):
                 points.append(gmsh.model.occ.addPoint(*(float(v) for v in centre + shift)))
         gmsh.model.occ.synchronize()
-        s_min = min(size, 1.5 * g * factor)
+        s_min = min(size, LENS_FACTOR * g * factor)
         finest = min(finest, s_min)
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
-        fields.append(_threshold(gmsh, distance, s_min, size, np.sqrt(r * g),
-                                 np.sqrt(r * size / 1.5)))
+        fields.append(_size_field(gmsh, distance,
+                                  f"{LENS_FACTOR * factor!r} * ({g!r} + D * D / {r!r})"))
     return fields, finest
 
 
@@ -156,5 +196,7 @@ def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: fl
         background = field.add("Min")
         field.setNumbers(background, "FieldsList", fields)
     field.setAsBackgroundMesh(background)
-    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0 if contacts == "gap" else 1)
+    # sizes come from the fields; extended from the curves across a surface they would
+    # spread a neck rim's size over every sphere it bounds
+    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
     return finest

@@ -169,10 +169,88 @@ def test_contact_refinement_fields_refine_at_an_opened_gap_and_certify() -> None
                                report["expected_phase_volumes"], report["volume_tolerance"],
                                report["phase_names"])
     assert certificate.ok, certificate.failures
-    assert report["n_elements"] > 2 * plain.report["n_elements"]
+    assert report["n_elements"] > 1.5 * plain.report["n_elements"]
     # the finest elements sit at the gap's midpoint (x = 1.8), not elsewhere
     points, cells = refined.extracted.points, refined.extracted.volume_cells[:, :4]
     edge = np.linalg.norm(points[cells[:, 0]] - points[cells[:, 1]], axis=1)
     centre = points[cells].mean(axis=1)
     near = np.linalg.norm(centre - [1.8, 1.5, 1.5], axis=1) < 0.1
     assert np.median(edge[near]) < 0.5 * np.median(edge[~near])
+
+
+def _bimodal_neck_bed() -> Packing:
+    """Large and small grains: a large one carries many necks (the cut tools must not
+    cross one another), and the phases tell the populations apart."""
+    from rvegen.pipeline import pack
+    from rvegen.scene import parse_scene
+
+    raw = {"container": {"size": [5.0, 5.0, 2.5], "periodic": [True, True, False]},
+           "population": [{"name": "large", "radius": 1.0, "number_fraction": 0.3},
+                          {"name": "small", "radius": 0.4, "number_fraction": 0.7}],
+           "packing": {"method": "drop", "seed": 5}}
+    return pack(parse_scene(raw)).packing
+
+
+def test_particles_built_in_batches_keep_their_particle_and_phase(monkeypatch) -> None:  # noqa: ANN001
+    """Solids built in scratch models and read back as BREP keep their owners: each
+    phase's CAD volume is its analytic volume after the necks, and the mesh certifies."""
+    from rvegen.mesh import geometry
+
+    monkeypatch.setattr(geometry, "BATCH", 4)  # many batches on a small bed
+    packing = _bimodal_neck_bed()
+    result = mesh_packing(packing, parse_mesh({"size": 0.4, "contacts": "neck",
+                                               "neck_radius": 0.2, "formats": ["vtu"]}))
+    report = result.report
+    assert packing.n > 3 * geometry.BATCH
+    analytic, cad = report["analytic_phase_volumes"], report["expected_phase_volumes"]
+    assert set(cad) == {"0", "1", "2"}
+    for phase in cad:
+        # (analytic volumes count a triple overlap of caps twice: 4e-6 here; a particle
+        # given to the wrong population moves 2 % of a phase)
+        assert cad[phase] == pytest.approx(analytic[phase], rel=1e-4), phase
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               cad, report["volume_tolerance"], report["phase_names"])
+    assert certificate.ok, certificate.failures
+
+
+def test_neck_cuts_remove_only_each_cap() -> None:
+    """A sphere with many necks keeps the analytic volume: each cut removes its own cap."""
+    from rvegen.mesh.geometry import _with_necks
+    from rvegen.mesh.session import gmsh_session
+
+    rng = np.random.default_rng(4)
+    axes = rng.normal(size=(12, 3))
+    axes /= np.linalg.norm(axes, axis=1)[:, None]
+    # planes 0.9 from the centre of a unit sphere, kept whose caps do not meet
+    keep = [axes[0]]
+    for axis in axes[1:]:
+        if all(np.arccos(np.clip(axis @ k, -1, 1)) > 2 * np.arccos(0.9) for k in keep):
+            keep.append(axis)
+    with gmsh_session() as gmsh:
+        tag = gmsh.model.occ.addSphere(0.0, 0.0, 0.0, 1.0)
+        tag = _with_necks(gmsh.model.occ, tag, np.zeros(3), 1.0, [(0.9 * a, a) for a in keep])
+        gmsh.model.occ.synchronize()
+        volume = gmsh.model.occ.getMass(3, tag)
+    cap = np.pi * 0.1**2 * (3.0 - 0.1) / 3.0
+    assert len(keep) >= 4
+    # (OCC integrates volumes to about 1e-8; one cap is 0.8 % of the sphere)
+    assert volume == pytest.approx(4.0 / 3.0 * np.pi - len(keep) * cap, rel=1e-6)
+
+
+def test_neck_rims_do_not_set_the_size_of_the_spheres() -> None:
+    """A neck bed takes about the elements of the same bed with gaps (in 0.3 with
+    sizes extended from the rims over every sphere face: 9 x as many)."""
+    from rvegen.pipeline import pack
+    from rvegen.scene import parse_scene
+
+    raw = {"container": {"size": [8.0, 8.0, 3.0], "periodic": [True, True, False]},
+           "population": [{"name": "grains", "radius": 1.0}],
+           "packing": {"method": "drop", "seed": 1}}
+    packing = pack(parse_scene(raw)).packing
+    counts = {}
+    for contacts in ("neck", "gap"):
+        spec = {"size": 0.5, "contacts": contacts, "formats": ["vtu"]}
+        if contacts == "neck":
+            spec["neck_radius"] = 0.1
+        counts[contacts] = mesh_packing(packing, parse_mesh(spec)).report["n_elements"]
+    assert counts["neck"] < 2.0 * counts["gap"], counts
