@@ -450,7 +450,24 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "- **A face curve matched to the wrong partner** (\"Can't find periodic counterpart "
              "of mesh edge\", bimodal 5:1 beds): gmsh's own curve matching, which the API "
              "cannot override. The mesher retries with the next best periodic window "
-             "(`windows_tried` in mesh.json).", ""]
+             "(`windows_tried` in mesh.json).",
+             "- **Neck beds that never finished: quadratic geometry.** Every timeout was a neck "
+             "bed, most of them bimodal 5:1 (900 spheres, 2,500 necks). Three costs grew "
+             "faster than the bed: each neck was cut with a cylinder as wide as the sphere, so "
+             "on a large sphere among small ones every tool crossed every other (47 necks: "
+             "50 s for one sphere); gmsh's cost per boolean grows with the entities already in "
+             "the model (the ninth hundred spheres cost 6 x the first); and removing the "
+             "fragment's inputs scans, per entity, every entity of the dimension above. Now a "
+             "cut tool is just wider than its cap (0.26 s), particles are built 100 at a time "
+             "in a scratch model and read back as BREP, the fragment keeps its inputs and "
+             "only the volumes kept are written as BREP into a fresh model, and with a "
+             "contact effect (bodies touch only on coincident faces) the fragment runs in "
+             "OpenCASCADE's gluing mode (`rvegen/mesh/geometry.py`). Seed 40: the geometry "
+             "took 880 s, now 100 s.",
+             "- **Neck beds of many elements: sizes spread from the rims.** Sizes extended "
+             "from the curves across the surfaces let the small rim circles set the size of "
+             "every sphere face they bound; on neck beds they now extend into the volumes "
+             "only (60 spheres at h = r/2: 382,000 elements, now 64,000).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"

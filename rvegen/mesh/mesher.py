@@ -395,6 +395,8 @@ def _enforce_periodic_nodes(gmsh: Any, straight: set[int] | None = None,
                     continue
                 shift = np.array([affine[3], affine[7], affine[11]])
                 for slave, source in zip(slaves, masters):
+                    if int(slave) not in position or int(source) not in position:
+                        continue  # gmsh lists high-order pairs with node 0 (seed 65 of the study)
                     if int(slave) in straight and int(source) not in straight:
                         back = position[int(slave)] - shift
                         if np.linalg.norm(back - position[int(source)]) > reach:
