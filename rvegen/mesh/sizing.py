@@ -51,7 +51,7 @@ def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]
     return found
 
 
-def _lens_radius(r1: float, r2: float) -> float:
+def _lens_radius(r1: Any, r2: Any) -> Any:
     """Radius of the sphere whose gap to a plane grows as that between the two spheres.
 
     Near their axis two spheres of radii r1 and r2 part as ``rho^2 / R`` with
@@ -139,7 +139,7 @@ def _gap_pairs(prepared: Prepared, size: float) -> tuple[NDArray, NDArray, NDArr
     first, second, separation, gap = first[close], second[close], separation[close], gap[close]
     direction = -separation / np.linalg.norm(separation, axis=1)[:, None]  # from first to second
     middle = bodies.center[first] + direction * (r[first] + 0.5 * gap)[:, None]
-    return middle, gap, 2.0 / (1.0 / r[first] + 1.0 / r[second])
+    return middle, gap, _lens_radius(r[first], r[second])
 
 
 def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tuple[list[int], float]:
