@@ -467,7 +467,16 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "- **Neck beds of many elements: sizes spread from the rims.** Sizes extended "
              "from the curves across the surfaces let the small rim circles set the size of "
              "every sphere face they bound; on neck beds they now extend into the volumes "
-             "only (60 spheres at h = r/2: 382,000 elements, now 64,000).", ""]
+             "only (60 spheres at h = r/2: 382,000 elements, now 64,000).",
+             "- **Order 2 inverted by gmsh's elastic optimiser.** `HighOrderElastic` moved "
+             "corner nodes and left corner tetrahedra inverted (8 bimodal and lognormal beds; "
+             "seed 83: 2 inverted, min SICN -0.09). It is no longer run: edges that would "
+             "invert a curved element are straightened instead, as before (seed 83: none "
+             "inverted, 1,225 elements below SICN 0.1 against 1,980).",
+             "- **A surface without elements.** Frontal-Delaunay can give up on a surface with "
+             "only a warning (a rotated ellipsoid's BSpline, seed 117), and the volume mesher "
+             "then fails (\"HXT 3D mesh failed\"). Such a surface is meshed again with "
+             "MeshAdapt, then Delaunay (`surfaces_remeshed` in the timings).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"

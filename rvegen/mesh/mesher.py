@@ -283,10 +283,13 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
     the copy follows) and the surfaces are meshed again.
     """
     fixed: dict[int, int] = {}
+    fallback: dict[int, int] = {}
     for attempt in range(attempts):
         try:
             gmsh.model.mesh.generate(2)
-            break
+            if attempt == attempts - 1 or not _retry_empty_surfaces(gmsh, fallback):
+                break
+            continue
         except Exception as exc:
             found = _SPLIT.findall(str(exc))
             if not found or attempt == attempts - 1:
@@ -299,6 +302,39 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
                 gmsh.model.mesh.setTransfiniteCurve(int(master), count + max(1, len(points)))
             gmsh.model.mesh.clear()
     timings["curves_equalised"] = float(len(fixed))
+    timings["surfaces_remeshed"] = float(len(fallback))
+
+
+#: 2D algorithms tried, in turn, on a surface the default leaves without elements:
+#: MeshAdapt, then Delaunay
+_SURFACE_FALLBACKS = (1, 5)
+
+
+def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
+    """Give every surface gmsh left without elements the next 2D algorithm; True to mesh again.
+
+    gmsh's Frontal-Delaunay can give up on a surface with only a warning
+    ("Surface 15 consists of no elements", a rotated ellipsoid's BSpline in
+    seed 117 of the robustness study); the volume mesher then fails with
+    "HXT 3D mesh failed". A surface that no algorithm meshes is left for the
+    volume mesher to report.
+    """
+    retry = False
+    for _, tag in gmsh.model.getEntities(2):
+        _, element_tags, _ = gmsh.model.mesh.getElements(2, tag)
+        if any(len(t) for t in element_tags):
+            continue
+        tried = fallback.get(tag, -1)
+        if tried + 1 >= len(_SURFACE_FALLBACKS):
+            continue
+        fallback[tag] = tried + 1
+        master = gmsh.model.mesh.getPeriodic(2, [tag])[0]
+        for surface in {tag, int(master)}:
+            gmsh.model.mesh.setAlgorithm(2, surface, _SURFACE_FALLBACKS[tried + 1])
+        retry = True
+    if retry:
+        gmsh.model.mesh.clear()
+    return retry
 
 
 def _optimize(gmsh: Any, spec: MeshSpec) -> None:
@@ -315,9 +351,11 @@ def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
         gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
         gmsh.option.setNumber("Mesh.HighOrderPeriodic", 1)
         gmsh.model.mesh.setOrder(2)
-        # curving edges onto the geometry can invert elements next to curved faces:
-        # gmsh's elastic analogy untangles most; any left fall back to straight edges
-        gmsh.model.mesh.optimize("HighOrderElastic")
+        # curving edges onto the geometry can invert elements next to curved faces; those
+        # fall back to straight edges. gmsh's elastic analogy is not used: it moves corner
+        # nodes too and left corner tetrahedra inverted in 8 scenes of the robustness
+        # study (seed 83: 2 inverted, min SICN -0.09; without it 0 inverted, fewer
+        # elements below SICN 0.1: 1,225 against 1,980)
         _enforce_periodic_nodes(gmsh, reach=0.25 * size)
         straight: set[int] = set()
         for _ in range(16):

@@ -33,6 +33,10 @@ FIXED = {
     16: "spheroids, one tangent to a face within 1e-6: an image face 10 % smaller",
     32: "ellipsoids, periodic in x and y: a cut face with no periodic partner",
     153: "spheroids whose poles turned onto a long axis: a surface gmsh could not mesh",
+    83: "order 2 on a bimodal bed: gmsh's elastic high-order optimiser inverted two corner "
+        "tetrahedra",
+    117: "ellipsoids periodic in x and y: Frontal-Delaunay left a BSpline surface without "
+         "elements ('HXT 3D mesh failed')",
 }
 #: seed -> the category it covers (scenes that passed in 0.3 too, so no regression)
 COVER = {
