@@ -468,11 +468,24 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "from the curves across the surfaces let the small rim circles set the size of "
              "every sphere face they bound; on neck beds they now extend into the volumes "
              "only (60 spheres at h = r/2: 382,000 elements, now 64,000).",
-             "- **Order 2 inverted by gmsh's elastic optimiser.** `HighOrderElastic` moved "
-             "corner nodes and left corner tetrahedra inverted (8 bimodal and lognormal beds; "
-             "seed 83: 2 inverted, min SICN -0.09). It is no longer run: edges that would "
-             "invert a curved element are straightened instead, as before (seed 83: none "
-             "inverted, 1,225 elements below SICN 0.1 against 1,980).",
+             "- **Order 2 inverted by gmsh's elastic optimiser.** `HighOrderElastic` moves "
+             "corner nodes as well as edge nodes (1,015 on seed 83) and left corner "
+             "tetrahedra inverted (8 bimodal and lognormal beds; seed 83: 2 inverted, min "
+             "SICN -0.09). The corner nodes are now put back where the straight-sided mesh "
+             "had them; edges that still invert an element are straightened as before. "
+             "(Leaving the elastic step out also certified, but a 19-sphere gap bed's "
+             "inclusion volume error doubled, 0.6 % to 1.2 %.)",
+             "- **A sphere just above the floor in a neck bed.** One sphere 0.012 above the "
+             "floor (seed 220) moved the floor down; the 44 spheres resting on it then lost "
+             "their floor discs, were shrunk off it and their necks parted, leaving films "
+             "of matrix (\"segment and facet intersect\", \"HXT 3D mesh failed\"). The "
+             "floor is now pinned by the spheres it cuts, and a sphere within the face "
+             "tolerance of it takes the radius it would have grown to had it rested there "
+             "(`settled_on_floor` in mesh.json), with its necks found again. Necks of a "
+             "sphere shrunk off a face are refitted to the radical plane of the new radii.",
+             "- **A periodic curve split pass after pass.** The equaliser gave a curve pair the "
+             "larger count, gmsh split it again, one node per pass (seed 29: 2 to 12 "
+             "vertices, then out of passes); a pair split again now gets twice the count.",
              "- **A surface without elements.** Frontal-Delaunay can give up on a surface with "
              "only a warning (a rotated ellipsoid's BSpline, seed 117), and the volume mesher "
              "then fails (\"HXT 3D mesh failed\"). Such a surface is meshed again with "
@@ -533,6 +546,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--first", type=int, default=0)
     parser.add_argument("--timeout", type=float, default=300.0)
     parser.add_argument("--only", type=int, nargs="*")
+    parser.add_argument("--part", default="0/1", metavar="K/N",
+                        help="run only the seeds equal to K modulo N (one of N processes; "
+                             "give each its own --json and --merge them)")
     parser.add_argument("--json", type=Path, default=DATA / "robustness.json",
                         help="where the rows go (a part of a study split over processes)")
     parser.add_argument("--merge", type=Path, nargs="*",
@@ -547,7 +563,8 @@ def main(argv: list[str] | None = None) -> None:
         for seed in args.only:
             _print_row(run_one(seed))
         return
-    seeds = list(range(args.first, args.first + args.scenes))
+    k, n = (int(v) for v in args.part.split("/"))
+    seeds = [s for s in range(args.first, args.first + args.scenes) if s % n == k]
     path = args.json
     stored = json.loads(path.read_text()) if path.is_file() else {}
     if args.rerun:

@@ -95,6 +95,12 @@ def _necks(packing: Packing, fraction: float) -> list[Neck]:
         raise InputError("contacts = 'neck' needs a sphere packing; use contacts = 'gap' for "
                          "ellipsoids and cones")
     packing.dims *= np.sqrt(1.0 + fraction**2)
+    return _neck_pairs(packing)
+
+
+def _neck_pairs(packing: Packing, among: set[int] | None = None) -> list[Neck]:
+    """A neck for every overlapping pair of (grown) spheres; with ``among``, only the
+    pairs that hold one of those spheres."""
     r = packing.radius
     reach = 2.0 * float(r.max(initial=0.0))
     first, second, separation = neighbour_pairs(packing.center, packing.box, packing.periodic,
@@ -103,6 +109,8 @@ def _necks(packing: Packing, fraction: float) -> list[Neck]:
     for i, j, sep in zip(first, second, separation):
         distance = float(np.linalg.norm(sep))
         if i == j or distance >= r[i] + r[j]:
+            continue
+        if among is not None and int(i) not in among and int(j) not in among:
             continue
         axis = -sep / distance  # from i towards j's nearest image
         to_plane = (distance**2 + r[i] ** 2 - r[j] ** 2) / (2.0 * distance)
@@ -165,7 +173,7 @@ def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
 
 
 def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
-               necks: list[Neck], rank: int = 0) -> NDArray:
+               necks: list[Neck], rank: int = 0, on_floor: NDArray | None = None) -> NDArray:
     """Offset periodic windows and move the floor and top planes away from tangencies."""
     box = box.copy()
     scale = inradius(bodies)
@@ -184,9 +192,15 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
             moved["xyz"[axis] + "_window_offset"] = offset
             continue
         floor = lo - box[0, axis]
-        if axis == 2 and spec.contacts == "neck":
-            floor = np.where(_on_floor_after_growth(bodies, box, spec), np.inf, floor)
-        if np.any(np.abs(floor) < tol * scale):
+        pinned = False
+        if axis == 2 and on_floor is not None:
+            floor = np.where(on_floor, np.inf, floor)
+            # the floor cuts the spheres that rest on it in their discs: moving it would
+            # leave each a thin film of matrix instead (seed 220 of the robustness study:
+            # one sphere 0.012 above the floor moved it, 44 floor spheres were shrunk off
+            # it and their necks parted); a sphere near it is settled onto it instead
+            pinned = bool(np.any(on_floor))
+        if not pinned and np.any(np.abs(floor) < tol * scale):
             box[0, axis] -= _away(floor, scale, tol)
             moved["xyz"[axis] + "min_moved_to"] = float(box[0, axis])
         top = box[1, axis] - hi
@@ -202,6 +216,39 @@ def _on_floor_after_growth(bodies: Packing, box: NDArray, spec: MeshSpec) -> NDA
     grown = np.sqrt(1.0 + spec.neck_radius**2)
     before = bodies.center[:, 2] - bodies.dims[:, 0] / grown - box[0, 2]
     return np.abs(before) <= 1e-6 * bodies.dims[:, 0]
+
+
+def _settle_on_floor(bodies: Packing, box: NDArray, spec: MeshSpec, necks: list[Neck],
+                     report: dict) -> tuple[NDArray, list[Neck]]:
+    """The grown spheres the floor cuts in a disc; those within the face tolerance of it
+    are settled onto it, with their necks made again.
+
+    A sphere that rests on others just above the floor (within ``face_tolerance``
+    of the size) would leave a film of matrix under it. Shrinking it off the floor
+    parts it from its neighbours too (the tolerance, 0.02 r, exceeds the neck
+    growth, 0.005 r). Instead it takes the radius it would have grown to had it
+    rested on the floor, ``sqrt(1 + f^2) (z - floor)`` (the change is in ``mesh.json`` →
+    ``effects`` → ``settled_on_floor``), and its necks are found again.
+    """
+    on_floor = _on_floor_after_growth(bodies, box, spec)
+    if not np.any(on_floor):
+        return on_floor, necks
+    grown = np.sqrt(1.0 + spec.neck_radius**2)
+    r = bodies.dims[:, 0]
+    bottom = bodies.center[:, 2] - r - box[0, 2]
+    near = np.flatnonzero((np.abs(bottom) < spec.face_tolerance * inradius(bodies)) & ~on_floor)
+    if not near.size:
+        return on_floor, necks
+    # the radius it would have grown to had it rested on the floor: g (z - floor)
+    factor = grown * (bodies.center[near, 2] - box[0, 2]) / r[near]
+    bodies.dims[near] *= factor[:, None]
+    on_floor = on_floor.copy()
+    on_floor[near] = True
+    moved = {int(k) for k in near}
+    necks = [n for n in necks if n.first not in moved and n.second not in moved]
+    necks += _neck_pairs(bodies, moved)
+    report["settled_on_floor"] = {int(k): float(f) for k, f in zip(near, factor)}
+    return on_floor, necks
 
 
 def _away(distance: NDArray, scale: NDArray, tol: float) -> float:
@@ -293,15 +340,52 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     elif spec.contacts == "neck":
         necks = _necks(bodies, spec.neck_radius)
     report["n_contacts"] = int(len(pairs))
-    box = _move_cuts(bodies, packing.box, spec, report, necks, attempt)
+    on_floor = None
+    if spec.contacts == "neck":
+        on_floor, necks = _settle_on_floor(bodies, packing.box, spec, necks, report)
+    box = _move_cuts(bodies, packing.box, spec, report, necks, attempt, on_floor)
     necks = _resize_tangent_necks(necks, box, bodies.periodic, spec, report)
     floor_discs: list[int] = []
-    if spec.contacts == "neck":
-        floor_discs = [int(k) for k in np.flatnonzero(_on_floor_after_growth(bodies, box, spec))]
+    if on_floor is not None:
+        floor_discs = [int(k) for k in np.flatnonzero(on_floor)]
     _shrink_tangent(bodies, box, spec, set(floor_discs), report)
+    shrunk: dict[int, float] = report["shrunk_for_faces"]  # type: ignore[assignment]
+    necks = _refit_necks(necks, bodies, set(shrunk), report)
     report["n_necks"] = len(necks)
     report["floor_discs"] = len(floor_discs)
     return Prepared(bodies, box, necks, floor_discs, pairs, report)
+
+
+def _refit_necks(necks: list[Neck], bodies: Packing, shrunk: set[int],
+                 report: dict) -> list[Neck]:
+    """Put the necks of shrunk spheres back on the radical plane of the radii they now have.
+
+    A neck's plane was placed for the grown radii; a sphere shrunk off a face
+    would otherwise meet that plane in a smaller disk than its partner, and a
+    film of matrix thinner than the shrinkage would part them. A pair that no
+    longer overlaps loses its neck.
+    """
+    if not shrunk:
+        return necks
+    r = bodies.radius
+    out, parted = [], []
+    for neck in necks:
+        i, j = neck.first, neck.second
+        if i not in shrunk and j not in shrunk:
+            out.append(neck)
+            continue
+        image = bodies.center[j] - neck.shift
+        distance = float(np.linalg.norm(image - bodies.center[i]))
+        if distance >= r[i] + r[j]:
+            parted.append(f"{i}-{j}")
+            continue
+        to_plane = (distance**2 + r[i] ** 2 - r[j] ** 2) / (2.0 * distance)
+        disk = float(np.sqrt(max(0.0, r[i] ** 2 - to_plane**2)))
+        out.append(replace(neck, plane=bodies.center[i] + to_plane * neck.axis, radius=disk))
+    report["necks_refitted"] = sum(1 for n in necks if n.first in shrunk or n.second in shrunk)
+    if parted:
+        report["necks_parted_by_shrinking"] = parted
+    return out
 
 
 def _cap(radius: NDArray, height: NDArray) -> NDArray:

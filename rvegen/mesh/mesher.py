@@ -280,7 +280,8 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
     the copy of a curve but not its master ("curve N has 8 vertices, whereas
     correspondant M has 6"). Each such curve pair is then given the larger
     node count on both sides (a transfinite constraint on the master, which
-    the copy follows) and the surfaces are meshed again.
+    the copy follows) and the surfaces are meshed again; a pair split again
+    gets twice the count, so that its chords stop crossing the close curve.
     """
     fixed: dict[int, int] = {}
     fallback: dict[int, int] = {}
@@ -295,7 +296,12 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
             if not found or attempt == attempts - 1:
                 raise
             for _slave, n_slave, master, n_master in found:
-                count = max(int(n_slave), int(n_master), fixed.get(int(master), 0))
+                count = max(int(n_slave), int(n_master))
+                if int(master) in fixed:
+                    # split again at the count it was given: the curve's straight mesh
+                    # still crosses a close curve in a surface's parameter plane (each
+                    # pass added one node, seed 220 of the study); halve its chords
+                    count = max(count, 2 * fixed[int(master)])
                 fixed[int(master)] = count
                 _, points = gmsh.model.getAdjacencies(1, int(master))
                 # mesh vertices exclude the curve's end points: add them back
@@ -351,11 +357,11 @@ def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
         gmsh.option.setNumber("Mesh.SecondOrderLinear", 0)
         gmsh.option.setNumber("Mesh.HighOrderPeriodic", 1)
         gmsh.model.mesh.setOrder(2)
-        # curving edges onto the geometry can invert elements next to curved faces; those
-        # fall back to straight edges. gmsh's elastic analogy is not used: it moves corner
-        # nodes too and left corner tetrahedra inverted in 8 scenes of the robustness
-        # study (seed 83: 2 inverted, min SICN -0.09; without it 0 inverted, fewer
-        # elements below SICN 0.1: 1,225 against 1,980)
+        # curving edges onto the geometry can invert elements next to curved faces:
+        # gmsh's elastic analogy untangles most; any left fall back to straight edges
+        corners = _corner_nodes(gmsh)
+        gmsh.model.mesh.optimize("HighOrderElastic")
+        _restore_nodes(gmsh, corners)
         _enforce_periodic_nodes(gmsh, reach=0.25 * size)
         straight: set[int] = set()
         for _ in range(16):
@@ -368,6 +374,40 @@ def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
             # putting copies back on their masters cannot curve it again
             _enforce_periodic_nodes(gmsh, straight, reach=0.25 * size)
     return swept
+
+
+def _corner_nodes(gmsh: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Tags and coordinates of the corner nodes of the volume elements."""
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    types, _, nodes = gmsh.model.mesh.getElements(3)
+    corner = np.unique(np.concatenate([np.asarray(n, dtype=np.int64).reshape(
+        -1, gmsh.model.mesh.getElementProperties(t)[3])[:, :4].ravel()
+        for t, n in zip(types, nodes)] or [np.zeros(0, np.int64)]))
+    tags = np.asarray(tags, dtype=np.int64)
+    keep = np.isin(tags, corner)
+    return tags[keep], np.asarray(coords).reshape(-1, 3)[keep]
+
+
+def _restore_nodes(gmsh: Any, saved: tuple[np.ndarray, np.ndarray]) -> None:
+    """Put back the corner nodes gmsh's elastic optimiser moved.
+
+    It should move only the edge nodes, but it also moved corner nodes and
+    inverted corner tetrahedra (8 beds of the robustness study; seed 83: 2
+    inverted). The straight-sided mesh is the one gmsh generated and optimised;
+    only its curving is the elastic step's to change.
+    """
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    where = {int(t): k for k, t in enumerate(tags)}
+    now = np.asarray(coords).reshape(-1, 3)
+    saved_tags, saved_xyz = saved
+    index = np.array([where[int(t)] for t in saved_tags], dtype=np.int64)
+    moved = np.flatnonzero(np.any(now[index] != saved_xyz, axis=1)) if index.size else index
+    for k in moved:
+        gmsh.model.mesh.setNode(int(saved_tags[k]), saved_xyz[k].tolist(), [])
+    _RESTORED.append(int(moved.size))
+
+
+_RESTORED: list[int] = []
 
 
 def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:

@@ -33,8 +33,8 @@ FIXED = {
     16: "spheroids, one tangent to a face within 1e-6: an image face 10 % smaller",
     32: "ellipsoids, periodic in x and y: a cut face with no periodic partner",
     153: "spheroids whose poles turned onto a long axis: a surface gmsh could not mesh",
-    83: "order 2 on a bimodal bed: gmsh's elastic high-order optimiser inverted two corner "
-        "tetrahedra",
+    83: "order 2 on a bimodal bed: gmsh's elastic high-order optimiser moved corner nodes "
+        "and inverted two corner tetrahedra",
     117: "ellipsoids periodic in x and y: Frontal-Delaunay left a BSpline surface without "
          "elements ('HXT 3D mesh failed')",
 }
@@ -258,3 +258,39 @@ def test_neck_rims_do_not_set_the_size_of_the_spheres() -> None:
             spec["neck_radius"] = 0.1
         counts[contacts] = mesh_packing(packing, parse_mesh(spec)).report["n_elements"]
     assert counts["neck"] < 2.0 * counts["gap"], counts
+
+
+def test_a_sphere_just_above_the_floor_settles_onto_it_with_its_necks() -> None:
+    """Seed 220 of the study: one sphere 0.012 above the floor moved the floor, the spheres
+    resting on it were shrunk off it and their necks parted ("HXT 3D mesh failed")."""
+    from rvegen.mesh.effects import prepare
+    from rvegen.packing import SPHERE
+
+    dy = np.sqrt(4.0 - 1.0 - 0.01**2)  # C rests on A (and B's image), 0.01 above the floor
+    centres = np.array([[1.0, 1.0, 1.0], [3.0, 1.0, 1.0], [2.0, 1.0 + dy, 1.01]])
+    packing = Packing(np.array([[0.0, 0.0, 0.0], [4.0, 4.5, 3.0]]), np.array([True, True, False]),
+                      np.full(3, SPHERE), centres, np.tile(np.eye(3), (3, 1, 1)),
+                      np.ones((3, 3)), np.zeros(3, dtype=np.int64), ["grains"])
+    spec = parse_mesh({"relative_size": 0.5, "contacts": "neck", "formats": ["vtu"]})
+    prepared = prepare(packing, spec)
+    report = prepared.report
+    assert set(report["settled_on_floor"]) == {2}
+    assert "zmin_moved_to" not in report["cuts"] and not report["shrunk_for_faces"]
+    assert sorted(prepared.floor_discs) == [0, 1, 2]
+    r = prepared.bodies.radius
+    # the floor cuts C as deep as the spheres resting on it
+    depth = r - prepared.bodies.center[:, 2]
+    assert np.allclose(depth / r, depth[0] / r[0], rtol=1e-12)
+    # each neck: one disk, the same seen from either sphere
+    assert len(prepared.necks) >= 3
+    for neck in prepared.necks:
+        i, j = neck.first, neck.second
+        d_i = np.linalg.norm(neck.plane - prepared.bodies.center[i])
+        d_j = np.linalg.norm(neck.plane + neck.shift - prepared.bodies.center[j])
+        assert np.sqrt(r[i] ** 2 - d_i**2) == pytest.approx(np.sqrt(r[j] ** 2 - d_j**2), rel=1e-9)
+    result = mesh_packing(packing, spec)
+    report = result.report
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures
