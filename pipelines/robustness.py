@@ -483,6 +483,11 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "tolerance of it takes the radius it would have grown to had it rested there "
              "(`settled_on_floor` in mesh.json), with its necks found again. Necks of a "
              "sphere shrunk off a face are refitted to the radical plane of the new radii.",
+             "- **Neck rims moved only on paper.** A neck whose rim was tangent to a face had "
+             "its recorded radius changed (by up to 20 %), but the CAD cuts each sphere at "
+             "the neck's plane, so the rim stayed where it was. The radius now changes "
+             "through the two spheres' (0.2 % of r for a 20 % change), with the plane kept, "
+             "and their other necks are found again.",
              "- **A periodic curve split pass after pass.** The equaliser gave a curve pair the "
              "larger count, gmsh split it again, one node per pass (seed 29: 2 to 12 "
              "vertices, then out of passes); a pair split again now gets twice the count.",

@@ -244,9 +244,7 @@ def _settle_on_floor(bodies: Packing, box: NDArray, spec: MeshSpec, necks: list[
     bodies.dims[near] *= factor[:, None]
     on_floor = on_floor.copy()
     on_floor[near] = True
-    moved = {int(k) for k in near}
-    necks = [n for n in necks if n.first not in moved and n.second not in moved]
-    necks += _neck_pairs(bodies, moved)
+    necks = _remake_necks(necks, bodies, {int(k) for k in near})
     report["settled_on_floor"] = {int(k): float(f) for k, f in zip(near, factor)}
     return on_floor, necks
 
@@ -285,13 +283,21 @@ def _shrink_tangent(bodies: Packing, box: NDArray, spec: MeshSpec, floor_discs: 
     report["shrunk_for_faces"] = {int(k): float(factor[k]) for k in shrunk}
 
 
-def _resize_tangent_necks(necks: list[Neck], box: NDArray, periodic: NDArray, spec: MeshSpec,
+def _resize_tangent_necks(necks: list[Neck], bodies: Packing, box: NDArray, spec: MeshSpec,
                           report: dict) -> list[Neck]:
     """Change the radius of a neck whose rim is tangent to a face, by the smaller change
-    that takes the rim a tolerance away from it (inside or across)."""
+    that takes the rim a tolerance away from it (inside or across).
+
+    The disk is where the two spheres meet their radical plane, so its radius is
+    changed through theirs: with the plane kept, ``r_i = sqrt(t_i^2 + a^2)`` for
+    each sphere at distance ``t_i`` from it (0.2 % of the radius for a 20 %
+    change of a neck of 0.1 r). The other necks of those spheres are then found
+    again for the new radii.
+    """
+    periodic = bodies.periodic
     tol = spec.face_tolerance
     changed: dict[str, float] = {}
-    out = []
+    radii: dict[int, float] = {}
     for neck in necks:
         radius = neck.radius
         scale = neck.radius / spec.neck_radius
@@ -312,10 +318,21 @@ def _resize_tangent_necks(necks: list[Neck], box: NDArray, periodic: NDArray, sp
                     radius = shrink if radius - shrink <= grow - radius and shrink > 0 else grow
         if radius != neck.radius:
             changed[f"{neck.first}-{neck.second}"] = radius / neck.radius
-            neck = replace(neck, radius=float(radius))
-        out.append(neck)
+            for k, point in ((neck.first, neck.plane), (neck.second, neck.plane + neck.shift)):
+                to_plane = float(np.linalg.norm(point - bodies.center[k]))
+                radii[k] = float(np.sqrt(to_plane**2 + radius**2))
     report["necks_resized_for_faces"] = changed
-    return out
+    if not radii:
+        return necks
+    for k, radius in radii.items():
+        bodies.dims[k] *= radius / float(bodies.dims[k, 0])
+    return _remake_necks(necks, bodies, set(radii))
+
+
+def _remake_necks(necks: list[Neck], bodies: Packing, spheres: set[int]) -> list[Neck]:
+    """The necks of ``spheres`` found again for their present radii; the others kept."""
+    kept = [n for n in necks if n.first not in spheres and n.second not in spheres]
+    return kept + _neck_pairs(bodies, spheres)
 
 
 def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
@@ -344,7 +361,7 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     if spec.contacts == "neck":
         on_floor, necks = _settle_on_floor(bodies, packing.box, spec, necks, report)
     box = _move_cuts(bodies, packing.box, spec, report, necks, attempt, on_floor)
-    necks = _resize_tangent_necks(necks, box, bodies.periodic, spec, report)
+    necks = _resize_tangent_necks(necks, bodies, box, spec, report)
     floor_discs: list[int] = []
     if on_floor is not None:
         floor_discs = [int(k) for k in np.flatnonzero(on_floor)]

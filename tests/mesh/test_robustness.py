@@ -294,3 +294,35 @@ def test_a_sphere_just_above_the_floor_settles_onto_it_with_its_necks() -> None:
                                report["expected_phase_volumes"], report["volume_tolerance"],
                                report["phase_names"])
     assert certificate.ok, certificate.failures
+
+
+@pytest.mark.parametrize("seed", [29, 220])
+def test_neck_disks_are_what_the_cad_cuts_after_every_change(seed: int) -> None:
+    """Each neck's disk, seen from either sphere, is the one its radius says, after the
+    rims were moved off the faces, spheres shrunk off them and settled on the floor (until
+    0.4 a resized neck changed only its recorded radius, not the spheres the CAD cuts)."""
+    from rvegen.mesh.effects import _wrap, prepare
+
+    drawn = robustness.scene(seed)
+    packing, _ = robustness._packing_of(drawn)
+    spec = parse_mesh(drawn["scene"]["mesh"])
+    prepared = prepare(packing, spec)
+    bodies, box = prepared.bodies, prepared.box
+    r = bodies.radius
+    assert prepared.report["necks_resized_for_faces"]
+    resized = set(prepared.report["necks_resized_for_faces"])
+    clear = 0
+    for neck in prepared.necks:
+        for k, point in ((neck.first, neck.plane), (neck.second, neck.plane + neck.shift)):
+            disk = np.sqrt(r[k] ** 2 - np.sum((point - bodies.center[k]) ** 2))
+            assert disk == pytest.approx(neck.radius, rel=1e-9)
+        if f"{neck.first}-{neck.second}" not in resized:
+            continue
+        scale = min(r[neck.first], r[neck.second])
+        for axis in np.flatnonzero(bodies.periodic):
+            length = box[1, axis] - box[0, axis]
+            offset = abs(_wrap(np.array([neck.plane[axis] - box[0, axis]]), length)[0])
+            reach = neck.radius * np.sqrt(max(0.0, 1.0 - neck.axis[axis] ** 2))
+            assert abs(offset - reach) > 0.5 * spec.face_tolerance * scale
+        clear += 1
+    assert clear > 0
