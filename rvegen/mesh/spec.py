@@ -109,6 +109,13 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
     if (not isinstance(formats, list) or not formats
             or any(f not in FORMATS for f in formats)):
         raise SceneError(table.entry("formats"), f"a list drawn from {list(FORMATS)}", formats)
+    optimizer = table.choice("optimizer", OPTIMIZERS, "default")
+    if optimizer == "netgen" and contacts == "neck":
+        # measured on 4 small monosize neck beds (gmsh 4.15): 3 segmentation faults,
+        # which end the process with nothing said; the fourth lost quality (SICN 0.065)
+        raise SceneError(table.entry("optimizer"), "'default' or 'none' with contacts = "
+                         "'neck' (gmsh's Netgen optimiser crashes the process on neck beds)",
+                         optimizer)
     spec = MeshSpec(
         size=size,
         relative_size=None if size is not None else (relative or 0.5),
@@ -116,7 +123,7 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         contact_refinement=_fraction(table, "contact_refinement", 1.0),
         order=order,
         algorithm=table.choice("algorithm", tuple(ALGORITHMS), "hxt"),
-        optimizer=table.choice("optimizer", OPTIMIZERS, "default"),
+        optimizer=optimizer,
         threads=table.integer("threads", 1, minimum=1),
         formats=tuple(dict.fromkeys(formats)),
         contacts=contacts,

@@ -26,6 +26,7 @@ def test_defaults_and_element_size():
     ({"algorithm": "tetgen"}, "mesh.algorithm"),
     ({"threads": 0}, "mesh.threads"),
     ({"sise": 0.3}, "mesh.sise"),
+    ({"contacts": "neck", "optimizer": "netgen"}, "mesh.optimizer"),
 ])
 def test_bad_entries_are_named(table, entry):
     with pytest.raises(SceneError) as info:
