@@ -490,7 +490,9 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "and their other necks are found again.",
              "- **A periodic curve split pass after pass.** The equaliser gave a curve pair the "
              "larger count, gmsh split it again, one node per pass (seed 29: 2 to 12 "
-             "vertices, then out of passes); a pair split again now gets twice the count.",
+             "vertices, then out of passes); a pair split again now gets twice the count, up "
+             "to one node per smallest element size (unbounded, seed 141 made a curve mesh "
+             "so fine that gmsh's optimiser did not return in 300 s).",
              "- **A surface without elements.** Frontal-Delaunay can give up on a surface with "
              "only a warning (a rotated ellipsoid's BSpline, seed 117), and the volume mesher "
              "then fails (\"HXT 3D mesh failed\"). Such a surface is meshed again with "

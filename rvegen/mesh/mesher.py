@@ -281,7 +281,8 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
     correspondant M has 6"). Each such curve pair is then given the larger
     node count on both sides (a transfinite constraint on the master, which
     the copy follows) and the surfaces are meshed again; a pair split again
-    gets twice the count, so that its chords stop crossing the close curve.
+    gets twice the count, so that its chords stop crossing the close curve,
+    up to one node per smallest element size (``Mesh.MeshSizeMin``).
     """
     fixed: dict[int, int] = {}
     fallback: dict[int, int] = {}
@@ -300,8 +301,13 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
                 if int(master) in fixed:
                     # split again at the count it was given: the curve's straight mesh
                     # still crosses a close curve in a surface's parameter plane (each
-                    # pass added one node, seed 220 of the study); halve its chords
-                    count = max(count, 2 * fixed[int(master)])
+                    # pass added one node, seed 29 of the study); halve its chords, but
+                    # never below the smallest element size (seed 141: doubling without
+                    # that bound made a curve mesh so fine that gmsh's optimiser never
+                    # returned; past it the periodic window moves instead)
+                    finest = gmsh.option.getNumber("Mesh.MeshSizeMin")
+                    most = int(np.ceil(gmsh.model.occ.getMass(1, int(master)) / finest))
+                    count = max(count, min(2 * fixed[int(master)], most))
                 fixed[int(master)] = count
                 _, points = gmsh.model.getAdjacencies(1, int(master))
                 # mesh vertices exclude the curve's end points: add them back
