@@ -410,10 +410,6 @@ def _restore_nodes(gmsh: Any, saved: tuple[np.ndarray, np.ndarray]) -> None:
     moved = np.flatnonzero(np.any(now[index] != saved_xyz, axis=1)) if index.size else index
     for k in moved:
         gmsh.model.mesh.setNode(int(saved_tags[k]), saved_xyz[k].tolist(), [])
-    _RESTORED.append(int(moved.size))
-
-
-_RESTORED: list[int] = []
 
 
 def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:
