@@ -194,7 +194,7 @@ def _optimised(rng: np.random.Generator) -> dict[str, Any]:
         {"name": "spheroids", "shape": "ellipsoid", "semi_axes": [float(rng.uniform(1.2, 2.0)), 0.8, 0.8],
          "count": int(rng.integers(2, 5))}]
     scene = {"container": {"shape": "cuboid"}, "population": populations,
-             "packing": {"method": "optimize", "starts": 1, "time_limit": 8, "gap": gap,
+             "packing": {"method": "optimize", "starts": 1, "time_limit": 120, "rounds": 30, "gap": gap,
                          "seed": int(rng.integers(1, 10**6))},
              "mesh": {"relative_size": 0.5, "formats": ["vtu"]}}
     return {"category": "optimised " + ("gap" if gap else "no gap"),
@@ -301,7 +301,8 @@ def run_one(seed: int) -> dict[str, Any]:
 def _changes(effects: dict[str, Any]) -> str:
     """What the mesher changed in the geometry, in a few words."""
     words = []
-    for key, label in (("shrunk_for_faces", "shrunk"), ("necks_resized_for_faces", "necks resized"),
+    for key, label in (("shrunk_for_faces", "shrunk"), ("shrunk_for_contacts", "opened"),
+                       ("necks_resized_for_faces", "necks resized"),
                        ("windows_tried", "periodic windows retried")):
         if effects.get(key):
             words.append(f"{len(effects[key])} {label}")
@@ -564,7 +565,10 @@ def main(argv: list[str] | None = None) -> None:
                         help="store this run as the 'before' table")
     parser.add_argument("--rerun", nargs="*", metavar="STATUS",
                         help="run again the scenes of --json with these statuses (for example "
-                             "certificate failed) and replace their rows")
+                             "certificate failed) or seeds, and replace their rows")
+    parser.add_argument("--rerun-category", metavar="PREFIX",
+                        help="run again the scenes of --json whose category starts with PREFIX "
+                             "(for example optimised, after a change to how they are drawn)")
     args = parser.parse_args(argv)
     if args.only:
         for seed in args.only:
@@ -574,8 +578,11 @@ def main(argv: list[str] | None = None) -> None:
     seeds = [s for s in range(args.first, args.first + args.scenes) if s % n == k]
     path = args.json
     stored = json.loads(path.read_text()) if path.is_file() else {}
-    if args.rerun:
-        again = [r["seed"] for r in stored.get("rows", []) if r["status"] in args.rerun]
+    if args.rerun or args.rerun_category:
+        wanted = set(args.rerun or ())
+        again = [r["seed"] for r in stored.get("rows", [])
+                 if r["status"] in wanted or str(r["seed"]) in wanted
+                 or (args.rerun_category and r["category"].startswith(args.rerun_category))]
         fresh = {r["seed"]: r for r in run_all(again, args.timeout)}
         stored["rows"] = [fresh.get(r["seed"], r) for r in stored["rows"]]
         path.write_text(json.dumps(stored, indent=1))

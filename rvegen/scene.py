@@ -86,6 +86,7 @@ class PackingSpec:
     neighbour_radius: float = 1.0
     hessian: str = "exact"
     smoothing: float = 1e-2
+    rounds: int = 200
 
 
 @dataclass(frozen=True)
@@ -276,7 +277,7 @@ def _container(raw: dict[str, Any], method: str) -> Container:
 
 _DROP_KEYS = ("trials", "rolling", "step_angle", "max_particles", "stop_after_rejections")
 _OPTIMIZE_KEYS = ("starts", "time_limit", "gap", "rotations", "tolerance", "neighbour_radius",
-                  "hessian", "smoothing")
+                  "hessian", "smoothing", "rounds")
 
 
 def _packing(raw: dict[str, Any]) -> PackingSpec:
@@ -300,6 +301,7 @@ def _packing(raw: dict[str, Any]) -> PackingSpec:
             neighbour_radius=table.number("neighbour_radius", 1.0, positive=True),
             hessian=table.choice("hessian", ("exact", "lbfgs"), "exact"),
             smoothing=table.number("smoothing", 1e-2, positive=True),
+            rounds=table.integer("rounds", 200, minimum=1),
         )
         if spec.smoothing > 0.1:
             raise SceneError("packing.smoothing", "a smoothing of at most 0.1", spec.smoothing)

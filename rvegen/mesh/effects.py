@@ -11,7 +11,9 @@ each only in the way the ``[mesh]`` table asks, and every change is reported:
   plane, so the two particles share a flat disk (radius ``f r`` for touching
   equal spheres) and the matrix meets it at a finite angle. A sphere that
   touched the floor is cut by it in a disk of the same radius. With no
-  ``contacts`` entry, contacts are left as they are.
+  ``contacts`` entry, contacts are left as they are, except that a pair nearer
+  than 1e-5 of its size but not touching (within OpenCASCADE's tolerance, where
+  its boolean goes wrong) is opened to 1e-5 by shrinking one of its bodies.
 - **Tangency with the box.** A particle whose extent comes within
   ``face_tolerance`` of its radius of a face is tangent to it. The cut moves
   first: the periodic window is offset (the layout is periodic, so any window
@@ -30,7 +32,7 @@ from numpy.typing import NDArray
 from rvegen.errors import InputError
 from rvegen.mesh.spec import MeshSpec
 from rvegen.neighbours import neighbour_pairs
-from rvegen.packing import Packing
+from rvegen.packing import ELLIPSOID, TRUNCATED_CONE, Packing
 from rvegen.shapes import bounding_radius, inradius, support
 
 __all__ = ["Neck", "Prepared", "prepare"]
@@ -81,6 +83,79 @@ def _contact_pairs(packing: Packing, tolerance: float) -> tuple[NDArray[np.int64
                                                                                     r[second])
     close = gap <= tolerance
     return np.c_[first[close], second[close]], separation[close]
+
+
+# OpenCASCADE joins two faces closer than its tolerance (1e-7) and then cuts them into
+# pieces that both bodies claim; an optimised packing holds every touching pair 1e-7 of
+# the size apart (its feasibility margin), right there. Exact contacts (a shared point,
+# as drop and roll leaves them) and pairs this far apart both fragment cleanly.
+_TOUCHING = 1e-9   # relative separation below which a pair touches at a point
+_CLEAR = 1e-5      # relative separation a near contact is opened to
+
+
+def _centre_clearance(packing: Packing) -> NDArray[np.float64]:
+    """A lower bound of each body's distance from its centre to its surface.
+
+    Shrinking a body about its centre by the fraction ``s`` moves every point of its
+    surface inward by at least ``s`` times this, so every pair it is in opens by that.
+    """
+    dims, kind = packing.dims, packing.kind
+    out = dims[:, 0].copy()
+    ellipsoids = kind == ELLIPSOID
+    out[ellipsoids] = dims[ellipsoids].min(axis=1)
+    cones = kind == TRUNCATED_CONE
+    bottom, top, height = dims[cones, 0], dims[cones, 1], dims[cones, 2]
+    lateral = 0.5 * height * (bottom + top) / np.hypot(top - bottom, height)  # to the side's line
+    out[cones] = np.minimum(0.5 * height, lateral)
+    return out
+
+
+def _open_near_contacts(bodies: Packing, report: dict) -> None:
+    """Open every pair nearer than ``_CLEAR`` of its size, but not touching, to that clearance.
+
+    One body of each such pair shrinks about its centre by ``_CLEAR`` times its size over
+    its centre clearance, so that every pair it is in (its exact contacts too) opens by at
+    least ``_CLEAR`` of that pair's size: no exact contact of a shrunk body becomes a new
+    near one. The pairs are taken in order, and a pair one of whose bodies has shrunk
+    already is open.
+    """
+    report["shrunk_for_contacts"] = {}
+    if bodies.n < 2:
+        return
+    from rvegen.verify import separations
+
+    reach = 2.0 * float(bounding_radius(bodies).max()) * (1.0 + 2.0 * _CLEAR)
+    first, second, offset = neighbour_pairs(bodies.center, bodies.box, bodies.periodic, reach)
+    keep = first < second
+    first, second, offset = first[keep], second[keep], offset[keep]
+    if first.size == 0:
+        return
+    size = np.minimum(inradius(bodies)[first], inradius(bodies)[second])
+    if bodies.is_spheres:
+        r = bodies.radius
+        gap = np.linalg.norm(offset, axis=1) - r[first] - r[second]
+    else:  # the second body's nearest image, beside the first
+        n = first.size
+        images = Packing(bodies.box, bodies.periodic, np.r_[bodies.kind[first], bodies.kind[second]],
+                         np.r_[bodies.center[first], bodies.center[first] - offset],
+                         np.r_[bodies.rotation[first], bodies.rotation[second]],
+                         np.r_[bodies.dims[first], bodies.dims[second]],
+                         np.zeros(2 * n, dtype=np.int64), ["pair"])
+        gap = separations(images, np.arange(n), np.arange(n, 2 * n), good=_CLEAR * float(size.max()))
+    near = np.flatnonzero((gap > _TOUCHING * size) & (gap < _CLEAR * size))
+    # a pair's size is at most either body's, so this opens every pair the body is in
+    scale = inradius(bodies)
+    fraction = _CLEAR * scale / _centre_clearance(bodies)
+    shrunk: dict[int, float] = {}
+    for k in near:
+        i, j = int(first[k]), int(second[k])
+        if i in shrunk or j in shrunk:
+            continue
+        body = min((i, j), key=lambda b: (fraction[b], scale[b], b))  # the smaller change
+        shrunk[body] = 1.0 - float(fraction[body])
+    for body, factor in shrunk.items():
+        bodies.dims[body] *= factor
+    report["shrunk_for_contacts"] = {k: shrunk[k] for k in sorted(shrunk)}
 
 
 def _necks(packing: Packing, fraction: float) -> list[Neck]:
@@ -278,7 +353,7 @@ def _shrink_tangent(bodies: Packing, box: NDArray, spec: MeshSpec, floor_discs: 
                     to_plane = abs(centre[k] - (extent[k] - gap[k]))
                     reach = abs(extent[k] - centre[k])
                     factor[k] = min(factor[k], max(0.0, to_plane - tol * scale[k]) / reach)
-    shrunk = np.flatnonzero(factor < 1.0)
+    shrunk = np.flatnonzero(factor < 1.0 - 1e-12)  # not a body exactly at the tolerance
     bodies.dims[shrunk] *= factor[shrunk, None]
     report["shrunk_for_faces"] = {int(k): float(factor[k]) for k in shrunk}
 
@@ -357,6 +432,8 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     elif spec.contacts == "neck":
         necks = _necks(bodies, spec.neck_radius)
     report["n_contacts"] = int(len(pairs))
+    if spec.contacts is None:
+        _open_near_contacts(bodies, report)
     on_floor = None
     if spec.contacts == "neck":
         on_floor, necks = _settle_on_floor(bodies, packing.box, spec, necks, report)

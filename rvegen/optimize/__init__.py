@@ -67,7 +67,8 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
     opts = Options(starts=spec.starts, time_limit=spec.time_limit, gap=spec.gap, seed=spec.seed,
                    container=container.shape, base=base, neighbour_factor=spec.neighbour_radius,
                    tol=spec.tolerance, hessian=spec.hessian, smoothing=spec.smoothing,
-                   smoothing_start=smoothing_start, rotate=spec.rotations)
+                   smoothing_start=smoothing_start, rotate=spec.rotations,
+                   max_rounds=spec.rounds)
 
     def packing_of(layout: Layout, history: list[dict[str, Any]] | None = None) -> Packing:
         extras: dict[str, Any] = {"box_volume": np.array(layout.volume)}
@@ -104,6 +105,7 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
         "starts": result.starts,
         "history": result.history,
         "seconds": result.seconds,
+        "compile_seconds": result.compile_seconds,
         "hessian": spec.hessian,
         "smoothing": spec.smoothing,
         "smoothing_bound": "a feasible point keeps every pair apart; a base parallel to a plane or face "

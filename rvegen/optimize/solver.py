@@ -74,6 +74,7 @@ class OptimizeResult:
     starts: list[dict[str, Any]] = field(default_factory=list)
     seconds: float = 0.0
     stopped_by: str | None = None
+    compile_seconds: float = 0.0         # kernels compiled or loaded before the clock started
 
 
 def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: list[str],
@@ -235,7 +236,7 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
                        ("max_iter", opts.max_iter), ("mu_strategy", "adaptive"),
                        ("bound_relax_factor", 0.0), ("honor_original_bounds", "yes"),
                        ("bound_push", 1e-6), ("bound_frac", 1e-6),
-                       ("max_wall_time", max(deadline - time.perf_counter(), 0.05))):
+                       ("max_wall_time", min(max(deadline - time.perf_counter(), 0.05), 1e9))):
         problem.add_option(key, value)
     if opts.hessian == "lbfgs":
         problem.add_option("hessian_approximation", "limited-memory")
@@ -254,6 +255,29 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
     return Layout(centers, rot, box), planes, stats
 
 
+def compile_kernels() -> float:
+    """Compile, or load from numba's cache, every kernel a round and the certificate use.
+
+    Run on two small bodies (an ellipsoid and a truncated cone) before the clock of
+    ``time_limit`` starts, so that the limit buys the same optimisation on a machine whose
+    numba cache is cold as on one whose cache is warm: on a fresh machine the first round
+    had spent its whole 8 s share compiling, and the packing depended on that. Returns the
+    seconds it took.
+    """
+    from rvegen.packing import ELLIPSOID, TRUNCATED_CONE
+    from rvegen.verify import certify_bodies
+
+    clock = time.perf_counter()
+    bodies = Bodies.build(np.array([ELLIPSOID, TRUNCATED_CONE]),
+                          np.array([[1.5, 1.0, 0.8], [1.0, 0.5, 1.0]]), 0.1)
+    opts = Options(starts=1, max_iter=3)
+    start = random_start(bodies, 0.0, "cuboid", None, np.random.default_rng(0))
+    scale = float(np.median(bodies.radius))
+    layout, _, _ = _solve_round(bodies, start, {}, opts, scale, 0.0, 1e-7 * scale, math.inf, 0.1, _Stop())
+    certify_bodies(to_packing(bodies, layout, np.zeros(2, dtype=np.int64), ["warm-up"]))
+    return time.perf_counter() - clock
+
+
 def optimise(bodies: Bodies, opts: Options,
              certify: Callable[[Layout], tuple[bool, str]],
              on_best: Callable[[Layout, dict[str, Any]], None] | None = None,
@@ -267,6 +291,7 @@ def optimise(bodies: Bodies, opts: Options,
     ``on_best(layout, info)`` is called whenever a better certified layout is
     found; ``progress(k, K, best_volume, phase)`` reports on the way.
     """
+    compiling = compile_kernels()
     started = time.perf_counter()
     rng = np.random.default_rng(opts.seed)
     scale = float(np.median(bodies.radius))
@@ -359,4 +384,5 @@ def optimise(bodies: Bodies, opts: Options,
     if result.best is None and result.status == "done":
         result.status = "no certified layout"
     result.seconds = time.perf_counter() - started
+    result.compile_seconds = compiling
     return result

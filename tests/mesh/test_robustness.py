@@ -37,6 +37,8 @@ FIXED = {
         "and inverted two corner tetrahedra",
     117: "ellipsoids periodic in x and y: Frontal-Delaunay left a BSpline surface without "
          "elements ('HXT 3D mesh failed')",
+    298: "optimised, no gap: spheroids 1.6e-7 apart, within OpenCASCADE's tolerance, "
+         "fragmented into faces both claimed ('Found two overlapping facets')",
 }
 #: seed -> the category it covers (scenes that passed in 0.3 too, so no regression)
 COVER = {
@@ -326,3 +328,44 @@ def test_neck_disks_are_what_the_cad_cuts_after_every_change(seed: int) -> None:
             assert abs(offset - reach) > 0.5 * spec.face_tolerance * scale
         clear += 1
     assert clear > 0
+
+
+def test_near_contacts_open_to_a_clearance_and_exact_contacts_stay() -> None:
+    """Pairs nearer than 1e-5 of their size but not touching open to 1e-5; exact contacts,
+    as drop and roll leaves them, stay; no pair of a shrunk body is left near."""
+    from rvegen.mesh.effects import _CLEAR, _TOUCHING, prepare
+
+    r = np.array([1.0, 1.0, 0.5, 1.0])
+    x = [1.5, 3.5, 3.5 + 1.5 + 2e-7, 9.0]  # A touches B, C is 2e-7 from B, D is far
+    packing = Packing.spheres(np.array([[v, 2.0, 2.0] for v in x]), r,
+                              box=np.array([[0.0, 0.0, 0.0], [11.0, 4.0, 4.0]]))
+    prepared = prepare(packing, parse_mesh({"size": 0.3, "formats": ["vtu"]}))
+    shrunk = prepared.report["shrunk_for_contacts"]
+    assert len(shrunk) == 1 and set(shrunk) <= {1, 2}
+    assert 1.0 - 2e-5 < next(iter(shrunk.values())) < 1.0
+    radius = prepared.bodies.dims[:, 0]
+    for i in range(4):
+        for j in range(i + 1, 4):
+            size = min(radius[i], radius[j])
+            gap = abs(x[j] - x[i]) - radius[i] - radius[j]
+            assert gap <= _TOUCHING * size or gap >= _CLEAR * size * (1 - 1e-9), (i, j, gap)
+    # the exact contact A-B is kept when C is the one that shrank
+    if 2 in shrunk:
+        assert radius[0] == radius[1] == 1.0
+
+
+def test_spheroids_nearly_touching_within_the_cad_tolerance_mesh_and_certify() -> None:
+    """Two spheroids tip to tip 1.6e-7 apart (an optimised packing's feasibility margin)."""
+    from rvegen.packing import ELLIPSOID
+
+    centres = np.array([[2.0, 1.6, 1.6], [5.0 + 1.6e-7, 1.6, 1.6]])
+    packing = Packing(np.array([[0.0, 0.0, 0.0], [7.0, 3.2, 3.2]]), np.zeros(3, dtype=bool),
+                      np.full(2, ELLIPSOID), centres, np.tile(np.eye(3), (2, 1, 1)),
+                      np.array([[1.5, 0.8, 0.8]] * 2), np.zeros(2, dtype=np.int64), ["spheroids"])
+    result = mesh_packing(packing, parse_mesh({"size": 0.25, "formats": ["vtu"]}))
+    report = result.report
+    assert len(report["effects"]["shrunk_for_contacts"]) == 1
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures

@@ -58,6 +58,7 @@ def test_optimize_scene_parses():
     ("packing.starts", 0, "packing.starts"),
     ("packing.gap", -0.1, "packing.gap"),
     ("packing.hessian", "bfgs", "packing.hessian"),
+    ("packing.rounds", 0, "packing.rounds"),
     ("packing.rotations", "yes", "packing.rotations"),
     ("container.shape", "sphere", "container.shape"),
     ("container.periodic", [True, False, False], "container.periodic"),

@@ -169,6 +169,18 @@ def test_same_seed_same_packing():
     assert np.array_equal(a.centers, b.centers) and np.array_equal(a.box, b.box)
 
 
+def test_rounds_bound_each_start_and_the_clock_starts_after_compiling():
+    """``rounds`` is a budget that gives the same packing on any machine; ``time_limit``
+    counts optimisation only, so a cold numba cache buys no less of it."""
+    bodies, result, phase = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, starts=2, ordered=False,
+                                max_rounds=2)
+    check(bodies, result, phase)
+    assert all(info["rounds"] <= 2 for info in result.starts)
+    assert result.compile_seconds > 0.0
+    again = run([ELLIPSOID] * 3, [[2.0, 1.0, 1.0]] * 3, starts=2, ordered=False, max_rounds=2)[1]
+    assert np.array_equal(again.best.centers, result.best.centers)
+
+
 def test_ordered_starts_are_feasible_and_dense():
     bodies = Bodies.build(np.array([ELLIPSOID] * 100), np.array([[5.0, 3.0, 3.0]] * 100), 0.1)
     start = ordered_starts(bodies, 0.0, "cuboid", None)[0]
