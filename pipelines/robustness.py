@@ -497,7 +497,19 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "- **A surface without elements.** Frontal-Delaunay can give up on a surface with "
              "only a warning (a rotated ellipsoid's BSpline, seed 117), and the volume mesher "
              "then fails (\"HXT 3D mesh failed\"). Such a surface is meshed again with "
-             "MeshAdapt, then Delaunay (`surfaces_remeshed` in the timings).", ""]
+             "MeshAdapt, then Delaunay (`surfaces_remeshed` in the timings).",
+             "- **Near contacts inside OpenCASCADE's tolerance.** An optimised packing without "
+             "a gap holds touching bodies 1e-7 of their size apart, its feasibility margin; "
+             "the fragment joined such faces and cut them into pieces both bodies claimed "
+             "(\"Found two overlapping facets\", seed 298). Each pair between 1e-9 (a point "
+             "contact, which fragments cleanly) and 1e-5 of its size is opened to 1e-5 by "
+             "shrinking one body by that fraction (`shrunk_for_contacts`, 'opened' below).",
+             "- **An optimised scene that depended on the machine.** The optimiser's time "
+             "limit counted numba's compilation: on a cold cache the first start spent its "
+             "whole share compiling, so seed 219 packed differently on a fresh machine. The "
+             "clock now starts after compiling, and the study bounds each start by "
+             "`packing.rounds` (30) under a generous time limit (120 s), which gives the same "
+             "packing everywhere.", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
