@@ -166,8 +166,7 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
                     pieces = _periodic_pieces(occ, base, shifts, prepared.box, bodies.periodic)
                 made += [(tag, k) for tag in pieces]
             occ.synchronize()
-            centres = np.array([occ.getCenterOfMass(3, t) for t, _ in made]).reshape(-1, 3)
-            masses = np.array([occ.getMass(3, t) for t, _ in made])
+            boxes = _bounding_boxes(gmsh, [t for t, _ in made])
             path = os.path.join(scratch, f"batch{start}.brep")
             if made:
                 gmsh.write(path)
@@ -176,14 +175,14 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
             if not made:
                 continue
             imported = [t for d, t in gmsh.model.occ.importShapes(path) if d == 3]
-            tools += _match_imported(gmsh, imported, centres, masses, [k for _, k in made], owner)
+            tools += _match_imported(gmsh, imported, boxes, [k for _, k in made], owner)
     return tools, owner
 
 
-def _match_imported(gmsh: Any, imported: list[int], centres: NDArray, masses: NDArray,
+def _match_imported(gmsh: Any, imported: list[int], boxes: NDArray,
                     particles: list[int], owner: dict[int, int]) -> list[tuple[int, int]]:
     """Give each solid read back from a batch its particle."""
-    for tag, i in zip(imported, _match(gmsh, imported, centres, masses)):
+    for tag, i in zip(imported, _match(gmsh, imported, boxes)):
         owner[int(tag)] = particles[int(i)]
     return [(3, int(t)) for t in imported]
 
@@ -344,8 +343,7 @@ def _keep_only(gmsh: Any, volumes: list[int]) -> list[int]:
     """
     occ = gmsh.model.occ
     occ.synchronize()
-    centres = np.array([occ.getCenterOfMass(3, t) for t in volumes]).reshape(-1, 3)
-    masses = np.array([occ.getMass(3, t) for t in volumes])
+    boxes = _bounding_boxes(gmsh, volumes)
     gmsh.model.setVisibility(gmsh.model.getEntities(), 0)
     gmsh.model.setVisibility([(3, t) for t in volumes], 1, recursive=True)
     name = gmsh.model.getCurrent()
@@ -361,28 +359,44 @@ def _keep_only(gmsh: Any, volumes: list[int]) -> list[int]:
         gmsh.model.setCurrent(name)
         imported = [t for d, t in occ.importShapes(path) if d == 3]
     occ.synchronize()
-    index = _match(gmsh, imported, centres, masses)
+    index = _match(gmsh, imported, boxes)
     tags = [0] * len(volumes)
     for tag, i in zip(imported, index):
         tags[int(i)] = int(tag)
     return tags
 
 
-def _match(gmsh: Any, imported: list[int], centres: NDArray, masses: NDArray) -> NDArray:
-    """For each solid read back from BREP, the row of ``centres``/``masses`` it was."""
-    if len(imported) != len(centres):
-        raise RuntimeError(f"{len(centres)} solids written as BREP read back as {len(imported)}")
+def _bounding_boxes(gmsh: Any, volumes: list[int]) -> NDArray:
+    """The bounding box of each volume, ``(n, 6)``: what tells the solids of a BREP apart.
+
+    A box costs 0.05 ms; the centre of mass and the mass it replaced, 7 ms for a sphere
+    with necks (35 s over the four passes of a 1,100-sphere neck bed).
+    """
+    return np.array([gmsh.model.occ.getBoundingBox(3, t) for t in volumes],
+                    dtype=np.float64).reshape(-1, 6)
+
+
+def _match(gmsh: Any, imported: list[int], boxes: NDArray) -> NDArray:
+    """For each solid read back from BREP, the row of ``boxes`` it was written as.
+
+    A BREP keeps the geometry and the tolerances that pad a bounding box, so a solid reads
+    back with its own box, to rounding. Two solids with the same box (coincident bodies)
+    cannot be told apart, and say so.
+    """
+    if len(imported) != len(boxes):
+        raise RuntimeError(f"{len(boxes)} solids written as BREP read back as {len(imported)}")
     from scipy.spatial import cKDTree
 
-    def key(c: NDArray, m: NDArray) -> NDArray:
-        return np.c_[c, np.cbrt(np.abs(m))]
-
-    back = key(np.array([gmsh.model.occ.getCenterOfMass(3, t) for t in imported]).reshape(-1, 3),
-               np.array([gmsh.model.occ.getMass(3, t) for t in imported]))
-    _, index = cKDTree(key(centres, masses)).query(back)
-    if len(set(index.tolist())) != len(index):
-        raise RuntimeError("solids read back from BREP could not be told apart")
-    return index
+    back = _bounding_boxes(gmsh, imported)
+    scale = float(np.max(np.abs(boxes), initial=1.0))
+    distance, index = cKDTree(boxes).query(back, k=min(2, len(boxes)))
+    distance, index = distance.reshape(len(back), -1), index.reshape(len(back), -1)
+    exact = distance[:, 0] <= 1e-9 * scale
+    if distance.shape[1] > 1:
+        exact &= distance[:, 1] > 1e-6 * scale  # the next box is clearly another solid
+    if np.all(exact) and len(set(index[:, 0].tolist())) == len(index):
+        return index[:, 0]
+    raise RuntimeError("solids read back from BREP could not be told apart by their bounding boxes")
 
 
 def particles_of(gmsh: Any, model: Model, dim: int, tag: int) -> list[int]:
