@@ -118,6 +118,10 @@ def mesh_packing(packing: Packing, spec: MeshSpec, names: list[str] | None = Non
         except Exception as exc:
             if attempt + 1 < attempts and _PERIODIC_FAILURE.search(str(exc)):
                 earlier.append(str(exc))
+                if progress is not None:
+                    progress(f"periodic window {attempt + 1} of {attempts} failed after "
+                             f"{time.perf_counter() - started:.0f} s ({str(exc)[:160]}); "
+                             "trying the next")
                 continue
             raise StageError(f"gmsh failed: {exc}{_contacts_hint(prepared)}") from exc
     result.report["effects"]["windows_tried"] = earlier
