@@ -21,7 +21,7 @@ from rvegen.mesh.extract import Extracted, extract
 from rvegen.mesh.geometry import Model, add_physical_groups, build_model, particles_of, set_periodic
 from rvegen.mesh.session import gmsh_session
 from rvegen.mesh.sizing import contact_fields
-from rvegen.mesh.spec import ALGORITHMS, MeshSpec
+from rvegen.mesh.spec import ALGORITHMS, SURFACE_ALGORITHMS, MeshSpec
 from rvegen.packing import Packing
 from rvegen.shapes import inradius
 
@@ -47,6 +47,7 @@ def _options(gmsh: Any, spec: MeshSpec, size: float, r_min: float) -> None:
     gmsh.option.setNumber("Mesh.MeshSizeFromCurvature", max(6, round(2 * math.pi * r_min / size)))
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 1)
     gmsh.option.setNumber("Mesh.Algorithm3D", ALGORITHMS[spec.algorithm])
+    gmsh.option.setNumber("Mesh.Algorithm", SURFACE_ALGORITHMS[spec.surface_algorithm])
     gmsh.option.setNumber("Mesh.Optimize", 0)
     gmsh.option.setNumber("Mesh.MaxNumThreads3D", spec.threads)
     gmsh.option.setNumber("Mesh.ElementOrder", 1)
@@ -323,7 +324,8 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
 
 #: 2D algorithms tried, in turn, on a surface the default leaves without elements:
 #: MeshAdapt, then Delaunay
-_SURFACE_FALLBACKS = (1, 5)
+#: 2-D algorithms tried, in order, on a surface the scene's algorithm left empty
+_SURFACE_FALLBACKS = (1, 5, 6)
 
 
 def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
@@ -340,13 +342,15 @@ def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
         _, element_tags, _ = gmsh.model.mesh.getElements(2, tag)
         if any(len(t) for t in element_tags):
             continue
+        first = int(gmsh.option.getNumber("Mesh.Algorithm"))
+        others = [a for a in _SURFACE_FALLBACKS if a != first]
         tried = fallback.get(tag, -1)
-        if tried + 1 >= len(_SURFACE_FALLBACKS):
+        if tried + 1 >= len(others):
             continue
         fallback[tag] = tried + 1
         master = gmsh.model.mesh.getPeriodic(2, [tag])[0]
         for surface in {tag, int(master)}:
-            gmsh.model.mesh.setAlgorithm(2, surface, _SURFACE_FALLBACKS[tried + 1])
+            gmsh.model.mesh.setAlgorithm(2, surface, others[tried + 1])
         retry = True
     if retry:
         gmsh.model.mesh.clear()

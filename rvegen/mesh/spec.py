@@ -12,12 +12,14 @@ from typing import Any
 from rvegen.errors import SceneError
 from rvegen.tables import Table
 
-__all__ = ["MeshSpec", "parse_mesh", "FORMATS", "ALGORITHMS", "CONTACTS"]
+__all__ = ["MeshSpec", "parse_mesh", "FORMATS", "ALGORITHMS", "SURFACE_ALGORITHMS", "CONTACTS"]
 
 #: output formats; "msh" is gmsh MSH 4.1, "msh22" the older MSH 2.2
 FORMATS = ("msh", "msh22", "vtu", "xdmf", "inp")
 #: gmsh's Mesh.Algorithm3D codes
 ALGORITHMS = {"delaunay": 1, "frontal": 4, "hxt": 10}
+#: gmsh's Mesh.Algorithm (2-D) codes
+SURFACE_ALGORITHMS = {"frontal-delaunay": 6, "meshadapt": 1, "delaunay": 5}
 CONTACTS = ("neck", "gap")
 OPTIMIZERS = ("default", "netgen", "none")
 
@@ -39,6 +41,8 @@ class MeshSpec:
         Element order, 1 or 2.
     algorithm
         3-D algorithm: ``"hxt"``, ``"delaunay"`` or ``"frontal"``.
+    surface_algorithm
+        2-D algorithm: ``"frontal-delaunay"``, ``"meshadapt"`` or ``"delaunay"``.
     optimizer
         ``"default"`` (gmsh's tetrahedral optimiser), ``"netgen"`` or ``"none"``.
     threads
@@ -65,6 +69,7 @@ class MeshSpec:
     contact_refinement: float = 1.0
     order: int = 1
     algorithm: str = "hxt"
+    surface_algorithm: str = "frontal-delaunay"
     optimizer: str = "default"
     threads: int = 1
     formats: tuple[str, ...] = ("msh", "vtu")
@@ -123,6 +128,8 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         contact_refinement=_fraction(table, "contact_refinement", 1.0),
         order=order,
         algorithm=table.choice("algorithm", tuple(ALGORITHMS), "hxt"),
+        surface_algorithm=table.choice("surface_algorithm", tuple(SURFACE_ALGORITHMS),
+                                       "frontal-delaunay"),
         optimizer=optimizer,
         threads=table.integer("threads", 1, minimum=1),
         formats=tuple(dict.fromkeys(formats)),

@@ -369,3 +369,36 @@ def test_spheroids_nearly_touching_within_the_cad_tolerance_mesh_and_certify() -
                                report["expected_phase_volumes"], report["volume_tolerance"],
                                report["phase_names"])
     assert certificate.ok, certificate.failures
+
+
+def test_meshadapt_surfaces_leave_no_flat_matrix_element_on_a_sphere(monkeypatch) -> None:  # noqa: ANN001
+    """On a lognormal gap bed Frontal-Delaunay leaves matrix tetrahedra whose four nodes lie
+    on one sphere (flat, outside a locally concave surface mesh); MeshAdapt's sphere meshes
+    do not. The scene's surface_algorithm is the one gmsh runs."""
+    from rvegen.mesh import mesher
+
+    used = []
+    generate = mesher._generate_surfaces
+
+    def spy(gmsh, timings, *args):  # noqa: ANN001, ANN202
+        used.append(int(gmsh.option.getNumber("Mesh.Algorithm")))
+        return generate(gmsh, timings, *args)
+
+    monkeypatch.setattr(mesher, "_generate_surfaces", spy)
+    from rvegen.pipeline import pack
+    from rvegen.scene import parse_scene
+
+    raw = {"container": {"size": [8.0, 8.0, 5.0], "periodic": [True, True, False]},
+           "population": [{"name": "powder", "radius": {"distribution": "lognormal", "mean": 1.0,
+                                                        "sigma": 0.25, "min": 0.6, "max": 1.4}}],
+           "packing": {"method": "drop", "seed": 3}}
+    packing = pack(parse_scene(raw)).packing  # 47 spheres
+    worst = {}
+    for algorithm in ("frontal-delaunay", "meshadapt"):
+        result = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": "gap",
+                                                   "surface_algorithm": algorithm,
+                                                   "formats": ["vtu"]}))
+        worst[algorithm] = result.report["quality"]["minSICN"]["min"]
+    assert used == [6, 1]
+    # measured (gmsh 4.15): 0.035 and 0.129
+    assert worst["meshadapt"] >= 0.1 and worst["meshadapt"] > worst["frontal-delaunay"], worst

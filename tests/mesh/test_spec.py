@@ -24,6 +24,7 @@ def test_defaults_and_element_size():
     ({"contacts": "neck", "gap": 0.1}, "mesh.gap"),
     ({"formats": ["stl"]}, "mesh.formats"),
     ({"algorithm": "tetgen"}, "mesh.algorithm"),
+    ({"surface_algorithm": "frontal"}, "mesh.surface_algorithm"),
     ({"threads": 0}, "mesh.threads"),
     ({"sise": 0.3}, "mesh.sise"),
     ({"contacts": "neck", "optimizer": "netgen"}, "mesh.optimizer"),
