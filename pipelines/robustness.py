@@ -581,6 +581,9 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--rerun-category", metavar="PREFIX",
                         help="run again the scenes of --json whose category starts with PREFIX "
                              "(for example optimised, after a change to how they are drawn)")
+    parser.add_argument("--rerun-label", metavar="TEXT",
+                        help="run again the scenes of --json whose label holds TEXT (for example "
+                             "'contacts gap')")
     args = parser.parse_args(argv)
     if args.only:
         for seed in args.only:
@@ -590,11 +593,13 @@ def main(argv: list[str] | None = None) -> None:
     seeds = [s for s in range(args.first, args.first + args.scenes) if s % n == k]
     path = args.json
     stored = json.loads(path.read_text()) if path.is_file() else {}
-    if args.rerun or args.rerun_category:
+    if args.rerun or args.rerun_category or args.rerun_label:
         wanted = set(args.rerun or ())
         again = [r["seed"] for r in stored.get("rows", [])
                  if r["status"] in wanted or str(r["seed"]) in wanted
-                 or (args.rerun_category and r["category"].startswith(args.rerun_category))]
+                 or (args.rerun_category and r["category"].startswith(args.rerun_category))
+                 or (args.rerun_label and args.rerun_label in r["label"])]
+        again = [seed for seed in again if seed % n == k]
         fresh = {r["seed"]: r for r in run_all(again, args.timeout)}
         stored["rows"] = [fresh.get(r["seed"], r) for r in stored["rows"]]
         path.write_text(json.dumps(stored, indent=1))
