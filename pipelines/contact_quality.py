@@ -36,10 +36,12 @@ REMEDIES = {
     "contact_refinement 0.5": {"contact_refinement": 0.5},
     "face_tolerance 0.1": {"face_tolerance": 0.1},
     "netgen optimiser": {"optimizer": "netgen"},
+    "meshadapt surfaces": {"surface_algorithm": "meshadapt"},
 }
 
 
 def run() -> list[dict]:
+    from rvegen.errors import SceneError
     from rvegen.mesh.mesher import mesh_packing
     from rvegen.mesh.spec import parse_mesh
     from rvegen.pipeline import pack
@@ -53,8 +55,12 @@ def run() -> list[dict]:
         r_min = float(packing.radius.min())
         for contacts in ("gap", "neck"):
             for remedy, extra in REMEDIES.items():
-                spec = parse_mesh({"size": 0.5 * r_min, "contacts": contacts, "formats": ["vtu"],
-                                   **extra})
+                try:
+                    spec = parse_mesh({"size": 0.5 * r_min, "contacts": contacts,
+                                       "formats": ["vtu"], **extra})
+                except SceneError as exc:  # netgen with necks: refused (it crashes gmsh)
+                    print(f"{bed}, {contacts}, {remedy}: refused ({exc})", flush=True)
+                    continue
                 clock = time.perf_counter()
                 result = mesh_packing(packing, spec)
                 seconds = time.perf_counter() - clock
@@ -80,12 +86,17 @@ def write(rows: list[dict]) -> None:
         lines.append(f"| {r['bed']} ({r['particles']}) | {r['contacts']} | {r['remedy']} | "
                      f"{r['elements']:,} | {r['seconds']:.1f} | {r['sicn_min']:.3f} | "
                      f"{r['sicn_p1']:.3f} | {r['below_01']} | {r['shrunk']} |")
-    lines += ["", "Reading: refinement fields at the contacts multiply the elements by 10 to 30 "
-              "and do not lift the worst element, which is not in the gaps: it is where a box "
-              "plane grazes a sphere, in the sphere-floor lens and at the floor discs of necks. "
-              "A wider face tolerance and Netgen's optimiser each lift some beds above 0.1, "
-              "neither all; the tolerance shrinks bodies to do it. Seconds compare within "
-              "the table only (this run shared the machine with other jobs).", "",
+    lines += ["", "Reading: refinement fields at the contacts multiply the elements by 4 to 25 "
+              "and do not lift the worst element. On gap beds most of the worst elements are "
+              "matrix tetrahedra with all four nodes on one sphere, filling dents in "
+              "Frontal-Delaunay's sphere meshes; the rest lie where a box plane grazes a "
+              "sphere. Netgen's optimiser lifts two gap beds of three above 0.1, at 2 to 6 "
+              "times the time. MeshAdapt surfaces (`surface_algorithm`) lift the monosize "
+              "and lognormal gap beds, but not the bimodal one (its worst element is worse), "
+              "and on the lognormal neck bed they leave one element near 0 where Frontal-"
+              "Delaunay had none below 0.1: neither is a default yet. A wider face tolerance "
+              "lifts one bed, by shrinking bodies. Seconds compare within the table only "
+              "(this run shared the machine with other jobs).", "",
               "<!-- /contact-quality -->"]
     page = DOCS / "meshing_benchmarks.md"
     text = page.read_text()

@@ -42,8 +42,7 @@ class MeshSpec:
     algorithm
         3-D algorithm: ``"hxt"``, ``"delaunay"`` or ``"frontal"``.
     surface_algorithm
-        2-D algorithm: ``"frontal-delaunay"``, ``"meshadapt"`` or ``"delaunay"``
-        (default ``"meshadapt"`` with ``contacts = "gap"``, else ``"frontal-delaunay"``).
+        2-D algorithm: ``"frontal-delaunay"`` (the default), ``"meshadapt"`` or ``"delaunay"``.
     optimizer
         ``"default"`` (gmsh's tetrahedral optimiser), ``"netgen"`` or ``"none"``.
     threads
@@ -129,10 +128,8 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         contact_refinement=_fraction(table, "contact_refinement", 1.0),
         order=order,
         algorithm=table.choice("algorithm", tuple(ALGORITHMS), "hxt"),
-        # with gaps, MeshAdapt's sphere meshes leave none of the flat matrix elements on a
-        # sphere that Frontal-Delaunay's leave (docs/meshing_benchmarks.md)
         surface_algorithm=table.choice("surface_algorithm", tuple(SURFACE_ALGORITHMS),
-                                       "meshadapt" if contacts == "gap" else "frontal-delaunay"),
+                                       "frontal-delaunay"),
         optimizer=optimizer,
         threads=table.integer("threads", 1, minimum=1),
         formats=tuple(dict.fromkeys(formats)),
