@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from rvegen.errors import InputError
 from rvegen.mesh.spec import MeshSpec
 from rvegen.neighbours import neighbour_pairs
-from rvegen.packing import ELLIPSOID, TRUNCATED_CONE, Packing
+from rvegen.packing import TRUNCATED_CONE, Packing
 from rvegen.shapes import bounding_radius, inradius, support
 
 __all__ = ["Neck", "Prepared", "prepare"]
@@ -99,12 +99,9 @@ def _centre_clearance(packing: Packing) -> NDArray[np.float64]:
     Shrinking a body about its centre by the fraction ``s`` moves every point of its
     surface inward by at least ``s`` times this, so every pair it is in opens by that.
     """
-    dims, kind = packing.dims, packing.kind
-    out = dims[:, 0].copy()
-    ellipsoids = kind == ELLIPSOID
-    out[ellipsoids] = dims[ellipsoids].min(axis=1)
-    cones = kind == TRUNCATED_CONE
-    bottom, top, height = dims[cones, 0], dims[cones, 1], dims[cones, 2]
+    out = inradius(packing)  # exact for spheres and ellipsoids; a cone's is only a size
+    cones = packing.kind == TRUNCATED_CONE
+    bottom, top, height = (packing.dims[cones, k] for k in range(3))
     lateral = 0.5 * height * (bottom + top) / np.hypot(top - bottom, height)  # to the side's line
     out[cones] = np.minimum(0.5 * height, lateral)
     return out
@@ -130,7 +127,8 @@ def _open_near_contacts(bodies: Packing, report: dict) -> None:
     first, second, offset = first[keep], second[keep], offset[keep]
     if first.size == 0:
         return
-    size = np.minimum(inradius(bodies)[first], inradius(bodies)[second])
+    scale = inradius(bodies)
+    size = np.minimum(scale[first], scale[second])
     if bodies.is_spheres:
         r = bodies.radius
         gap = np.linalg.norm(offset, axis=1) - r[first] - r[second]
@@ -144,7 +142,6 @@ def _open_near_contacts(bodies: Packing, report: dict) -> None:
         gap = separations(images, np.arange(n), np.arange(n, 2 * n), good=_CLEAR * float(size.max()))
     near = np.flatnonzero((gap > _TOUCHING * size) & (gap < _CLEAR * size))
     # a pair's size is at most either body's, so this opens every pair the body is in
-    scale = inradius(bodies)
     fraction = _CLEAR * scale / _centre_clearance(bodies)
     shrunk: dict[int, float] = {}
     for k in near:

@@ -322,9 +322,8 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
     timings["surfaces_remeshed"] = float(len(fallback))
 
 
-#: 2D algorithms tried, in turn, on a surface the default leaves without elements:
-#: MeshAdapt, then Delaunay
 #: 2-D algorithms tried, in order, on a surface the scene's algorithm left empty
+#: (MeshAdapt, Delaunay, Frontal-Delaunay; the scene's own is skipped)
 _SURFACE_FALLBACKS = (1, 5, 6)
 
 
@@ -338,12 +337,12 @@ def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
     volume mesher to report.
     """
     retry = False
+    first = int(gmsh.option.getNumber("Mesh.Algorithm"))
+    others = [a for a in _SURFACE_FALLBACKS if a != first]
     for _, tag in gmsh.model.getEntities(2):
         _, element_tags, _ = gmsh.model.mesh.getElements(2, tag)
         if any(len(t) for t in element_tags):
             continue
-        first = int(gmsh.option.getNumber("Mesh.Algorithm"))
-        others = [a for a in _SURFACE_FALLBACKS if a != first]
         tried = fallback.get(tag, -1)
         if tried + 1 >= len(others):
             continue
