@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from rvegen.errors import StageError
+from rvegen.mesh.convex import convex_surfaces
 from rvegen.mesh.effects import Prepared, prepare
 from rvegen.mesh.extract import Extracted, extract
 from rvegen.mesh.geometry import Model, add_physical_groups, build_model, particles_of, set_periodic
@@ -203,7 +204,10 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
     swept: list[float] = []  # volume the straightened quadratic edges may have moved
+    flipped: dict[str, int] = {}
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
+                        ("convex_surfaces",
+                         lambda: flipped.update(convex_surfaces(gmsh, model, prepared))),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
                         ("order", lambda: swept.append(_order(gmsh, spec, size)))):
@@ -229,6 +233,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                           "elements_per_phase": {str(int(p)): int(np.sum(extracted.phase == p))
                                                  for p in np.unique(extracted.phase)},
                           "quality": quality, "effects": prepared.report,
+                          "surface_flips": flipped.get("flips", 0),
                           "n_solids_with_images": model.n_images})
     return result
 

@@ -371,10 +371,27 @@ def test_spheroids_nearly_touching_within_the_cad_tolerance_mesh_and_certify() -
     assert certificate.ok, certificate.failures
 
 
-def test_meshadapt_surfaces_leave_no_flat_matrix_element_on_a_sphere(monkeypatch) -> None:  # noqa: ANN001
-    """On a lognormal gap bed Frontal-Delaunay leaves matrix tetrahedra whose four nodes lie
-    on one sphere (flat, outside a locally concave surface mesh); MeshAdapt's sphere meshes
-    do not. The scene's surface_algorithm is the one gmsh runs."""
+def _matrix_elements_on_one_sphere(extracted, bodies) -> int:  # noqa: ANN001
+    """Matrix tetrahedra whose four corners lie on one sphere (minimum images): flat, and
+    outside a locally concave surface mesh."""
+    corners = extracted.volume_cells[extracted.phase == 0][:, :4]
+    points = extracted.points
+    size = bodies.box[1] - bodies.box[0]
+    on = np.full(len(points), -1)
+    for j, (centre, radius) in enumerate(zip(bodies.center, bodies.radius)):
+        delta = points - centre
+        delta -= np.where(bodies.periodic, size * np.round(delta / size), 0.0)
+        on[np.abs(np.linalg.norm(delta, axis=1) - radius) <= 1e-7 * radius] = j
+    first = on[corners[:, 0]]
+    return int(np.sum((first >= 0) & np.all(on[corners] == first[:, None], axis=1)))
+
+
+def test_sphere_surfaces_are_flipped_convex_and_no_flat_matrix_element_fills_a_dent(
+        monkeypatch) -> None:  # noqa: ANN001
+    """On a lognormal gap bed Frontal-Delaunay's sphere meshes fold inwards; the volume mesher
+    filled each dent with a flat matrix tetrahedron whose four nodes lie on the sphere (SICN
+    0.035 before the flips). After the flips no matrix element has its four corners on one
+    sphere, with either surface algorithm, which is the one gmsh runs."""
     from rvegen.mesh import mesher
 
     used = []
@@ -393,12 +410,15 @@ def test_meshadapt_surfaces_leave_no_flat_matrix_element_on_a_sphere(monkeypatch
                                                         "sigma": 0.25, "min": 0.6, "max": 1.4}}],
            "packing": {"method": "drop", "seed": 3}}
     packing = pack(parse_scene(raw)).packing  # 47 spheres
-    worst = {}
+    worst, flips = {}, {}
     for algorithm in ("frontal-delaunay", "meshadapt"):
         result = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": "gap",
                                                    "surface_algorithm": algorithm,
                                                    "formats": ["vtu"]}))
         worst[algorithm] = result.report["quality"]["minSICN"]["min"]
+        flips[algorithm] = result.report["surface_flips"]
+        assert _matrix_elements_on_one_sphere(result.extracted, result.prepared.bodies) == 0
     assert used == [6, 1]
-    # measured (gmsh 4.15): 0.035 and 0.129
-    assert worst["meshadapt"] >= 0.1 and worst["meshadapt"] > worst["frontal-delaunay"], worst
+    # measured (gmsh 4.15): 85 and 22 flips; SICN min 0.129 and 0.129
+    assert flips["frontal-delaunay"] > flips["meshadapt"] > 0, flips
+    assert min(worst.values()) >= 0.1, worst
