@@ -38,6 +38,13 @@ from rvegen.shapes import bounding_radius, inradius, support
 __all__ = ["Neck", "Prepared", "prepare"]
 
 _OFFSETS = 96  # candidate window offsets per periodic axis
+#: with a face tolerance, cuts aim to clear every body by this fraction of its size: a
+#: periodic window is moved unless it does, and a plane that moves goes this far. A body
+#: 0.02 r from a plane (the tolerance) leaves a film of matrix, or a wedge of 11 degrees
+#: where the plane cuts it, filled with flat elements (SICN 0.02-0.07 on the study's gap beds)
+_GOOD_CLEARANCE = 0.1
+#: a plane that moves leaves at least this fraction of the element size between it and a body
+_FILM = 0.25
 
 
 @dataclass(frozen=True)
@@ -212,7 +219,9 @@ def _extents(bodies: Packing, axis: int) -> tuple[NDArray, NDArray]:
 
 
 def _best_offset(lo, hi, scale, plane0, length, span, tolerance, rank: int = 0) -> float:
-    """Offset in ``[0, span)`` of a periodic plane that leaves fewest tangent bodies.
+    """Offset in ``[0, span)`` of a periodic plane that leaves fewest tangent bodies and,
+    of those, clears them most; the window stays put when it clears every body by
+    :data:`_GOOD_CLEARANCE` (or when there is no tolerance).
 
     ``rank`` 1, 2, ... gives the next best offsets (a retry after the mesher
     failed with the best one), each at least a twelfth of ``span`` from those
@@ -223,7 +232,8 @@ def _best_offset(lo, hi, scale, plane0, length, span, tolerance, rank: int = 0) 
         ratio = _clearance(lo, hi, plane0 + offset, length) / scale
         key = (int(np.sum(ratio < tolerance)), -float(ratio.min(initial=np.inf)))
         ranked.append((key, float(offset)))
-        if rank == 0 and key[0] == 0 and offset == 0.0:
+        if rank == 0 and offset == 0.0 and key[0] == 0 and (
+                tolerance <= 0.0 or -key[1] >= _GOOD_CLEARANCE):
             return 0.0
     ranked.sort()
     chosen: list[float] = []
@@ -253,6 +263,12 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
     tol = spec.face_tolerance
     moved: dict[str, float] = {}
     neck_scale = np.array([n.radius / spec.neck_radius for n in necks])
+    # with a contact effect (whose elements are to be well shaped), the film of matrix
+    # between a body and a plane that moves away from it: a tenth of the body's size, and
+    # a quarter of the element size (a film 0.1 r thick under elements of size r still held
+    # flat ones: SICN 0.05, seed 225 of the study); without one, the tolerance
+    film = (np.maximum(_GOOD_CLEARANCE * scale, _FILM * spec.element_size(r_min))
+            if spec.contacts is not None else tol * scale)
     for axis in range(3):
         lo, hi = _extents(bodies, axis)
         length = float(box[1, axis] - box[0, axis])
@@ -272,12 +288,12 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
             # one sphere 0.012 above the floor moved it, 44 floor spheres were shrunk off
             # it and their necks parted); a sphere near it is settled onto it instead
             pinned = bool(np.any(on_floor))
-        if not pinned and np.any(np.abs(floor) < tol * scale):
-            box[0, axis] -= _away(floor, scale, tol)
+        if not pinned and (away := _away(floor, scale, tol, film)) > 0.0:
+            box[0, axis] -= away
             moved["xyz"[axis] + "min_moved_to"] = float(box[0, axis])
         top = box[1, axis] - hi
-        if np.any(np.abs(top) < tol * scale):
-            box[1, axis] += _away(top, scale, tol)
+        if (away := _away(top, scale, tol, film)) > 0.0:
+            box[1, axis] += away
             moved["xyz"[axis] + "max_moved_to"] = float(box[1, axis])
     report["cuts"] = moved
     return box
@@ -321,11 +337,25 @@ def _settle_on_floor(bodies: Packing, box: NDArray, spec: MeshSpec, necks: list[
     return on_floor, necks
 
 
-def _away(distance: NDArray, scale: NDArray, tol: float) -> float:
-    """How far to move a non-periodic plane outward so no body is within ``tol`` of it."""
-    near = np.abs(distance) < tol * scale
-    # bodies just inside (distance >= 0): move the plane out until they clear it
-    return float(np.max(tol * scale[near] - distance[near], initial=0.0))
+def _away(distance: NDArray, scale: NDArray, tol: float, film: NDArray) -> float:
+    """How far to move a non-periodic plane outward so that no body is nearer to it than
+    ``film`` (nor than ``tol`` times ``scale``); nothing moves without a tolerance.
+
+    ``distance`` is each body's extent to the plane, positive inside. Moving the plane
+    out by ``m`` adds ``m`` to every distance; a move can bring a body that stuck out
+    further into the band, so the band is cleared again until none is in it (the plane
+    ends beyond every body, at worst).
+    """
+    if tol <= 0.0:
+        return 0.0
+    clear = np.maximum(film, tol * scale)
+    move = 0.0
+    for _ in range(len(distance) + 1):
+        near = np.abs(distance + move) < clear
+        if not np.any(near):
+            break
+        move += float(np.max(clear[near] - (distance[near] + move)))
+    return move
 
 
 def _shrink_tangent(bodies: Packing, box: NDArray, spec: MeshSpec, floor_discs: set[int],

@@ -23,7 +23,7 @@ from rvegen.mesh.geometry import Model, add_physical_groups, build_model, partic
 from rvegen.mesh.session import gmsh_session
 from rvegen.mesh.sizing import contact_fields
 from rvegen.mesh.spec import ALGORITHMS, SURFACE_ALGORITHMS, MeshSpec
-from rvegen.packing import Packing
+from rvegen.packing import SPHERE, Packing
 from rvegen.shapes import inradius
 
 __all__ = ["MeshResult", "mesh_packing"]
@@ -185,6 +185,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     clock = time.perf_counter()
     progress(f"geometry: {prepared.bodies.n} particles with their periodic images, fragment")
     build_model(gmsh, prepared, model)
+    _embed_centres(gmsh, model, prepared, size)
     timings["geometry"] = time.perf_counter() - clock
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
     set_periodic(gmsh, model, prepared.box)
@@ -236,6 +237,32 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                           "surface_flips": flipped.get("flips", 0),
                           "n_solids_with_images": model.n_images})
     return result
+
+
+def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> int:
+    """A node at the centre of every whole sphere smaller than two element sizes.
+
+    Such a sphere's surface nodes are all the volume mesher may have inside it, and any
+    four of them are cospherical: a sliver between them survives (SICN 0.003 on a
+    lognormal gap bed at h = r_min). With its centre a node, the sphere fills with
+    tetrahedra from the centre to its surface triangles."""
+    bodies = prepared.bodies
+    pieces: dict[int, list[int]] = {}
+    for volume, particle in model.volume_particle.items():
+        if particle >= 0:
+            pieces.setdefault(particle, []).append(volume)
+    added = []
+    for particle, volumes in pieces.items():
+        if (len(volumes) != 1 or int(bodies.kind[particle]) != SPHERE
+                or bodies.dims[particle, 0] >= 2.0 * size):
+            continue
+        added.append((gmsh.model.occ.addPoint(*(float(v) for v in bodies.center[particle])),
+                      volumes[0]))
+    if added:
+        gmsh.model.occ.synchronize()
+        for point, volume in added:
+            gmsh.model.mesh.embed(0, [point], 3, volume)
+    return len(added)
 
 
 def volume_tolerance(order: int, size: float, r_min: float, swept: float = 0.0,
@@ -383,7 +410,7 @@ def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
         _enforce_periodic_nodes(gmsh, reach=0.25 * size)
         straight: set[int] = set()
         for _ in range(16):
-            moved, volume = _straighten_invalid(gmsh)
+            moved, volume = _straighten_invalid(gmsh, CURVED_QUALITY)
             if not moved:
                 break
             straight |= moved
@@ -424,9 +451,19 @@ def _restore_nodes(gmsh: Any, saved: tuple[np.ndarray, np.ndarray]) -> None:
         gmsh.model.mesh.setNode(int(saved_tags[k]), saved_xyz[k].tolist(), [])
 
 
-def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:
-    """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian to the
-    midpoints of their edges; returns the nodes moved and a bound on the volume moved.
+#: a quadratic tetrahedron whose curving leaves it below this SICN goes back to straight edges
+CURVED_QUALITY = 0.1
+
+
+def _straighten_invalid(gmsh: Any, threshold: float = 0.0) -> tuple[set[int], float]:
+    """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian, or a SICN
+    below ``threshold``, to the midpoints of their edges; returns the nodes moved and a
+    bound on the volume moved.
+
+    Curving a thin element's edges onto a sphere (by the sagitta ``e^2 / 8 r``) can fold
+    it nearly flat: on the study's order-2 beds, hundreds of elements per bed had a SICN
+    below 0.1 (down to 1e-4) whose straight shape was fine. Straight, such an element has
+    its linear quality; the interface loses that element's curvature, bounded as below.
 
     A mid-edge node moved by d changes a phase's volume through the interface
     faces on its edge (two at most): its quadratic shape function integrates
@@ -441,7 +478,14 @@ def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:
         if etype != 11:
             continue
         jac = np.asarray(gmsh.model.mesh.getElementQualities(etags, "minDetJac"))
-        bad = np.flatnonzero(jac <= 0)
+        invalid = jac <= 0
+        bad = invalid.copy()
+        if threshold > 0.0:
+            bad |= np.asarray(gmsh.model.mesh.getElementQualities(etags, "minSICN")) < threshold
+        # an inverted element goes straight at once; one merely below the threshold loses
+        # half its edges' curvature per pass, so that it keeps what it can
+        pull = np.where(invalid, 1.0, 0.5)[bad]
+        bad = np.flatnonzero(bad)
         if not bad.size:
             continue
         connectivity = np.asarray(enodes, dtype=np.int64).reshape(-1, 10)[bad]
@@ -449,14 +493,22 @@ def _straighten_invalid(gmsh: Any) -> tuple[set[int], float]:
         index = {int(t): k for k, t in enumerate(node_tags)}
         xyz = np.asarray(coords).reshape(-1, 3)
         # gmsh tet10 edges: (0,1) (1,2) (2,0) (3,0) (3,2) (3,1)
-        for row in connectivity:
+        for row, fraction in zip(connectivity, pull):
             for node, (a, b) in zip(row[4:], ((0, 1), (1, 2), (2, 0), (3, 0), (3, 2), (3, 1))):
                 ends = xyz[index[int(row[a])]], xyz[index[int(row[b])]]
                 mid = 0.5 * (ends[0] + ends[1])
-                if int(node) not in moved:
-                    shift = float(np.linalg.norm(xyz[index[int(node)]] - mid))
-                    volume += 0.5 * shift * float(np.sum((ends[1] - ends[0]) ** 2))
-                gmsh.model.mesh.setNode(int(node), mid.tolist(), [])
+                if int(node) in moved:
+                    continue
+                here = xyz[index[int(node)]]
+                shift = float(np.linalg.norm(here - mid))
+                if shift <= 1e-12 * float(np.linalg.norm(ends[1] - ends[0])):
+                    continue  # straight already: an element flat in its linear shape too
+                if shift <= 1e-3 * float(np.linalg.norm(ends[1] - ends[0])):
+                    fraction = 1.0  # nearly straight: finish it rather than halve forever
+                target = here + fraction * (mid - here)
+                volume += 0.5 * fraction * shift * float(np.sum((ends[1] - ends[0]) ** 2))
+                gmsh.model.mesh.setNode(int(node), target.tolist(), [])
+                xyz[index[int(node)]] = target
                 moved.add(int(node))
     return moved, volume
 

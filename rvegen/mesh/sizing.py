@@ -76,6 +76,7 @@ def _copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
 
 #: elements follow this multiple of the matrix's local thickness at a contact
 LENS_FACTOR = 1.5
+GRADING = 0.0
 
 
 def _size_field(gmsh: Any, distance: int, expression: str) -> int:
@@ -122,7 +123,9 @@ def _neck_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> t
 
 
 def _gap_pairs(prepared: Prepared, size: float) -> tuple[NDArray, NDArray, NDArray]:
-    """Midpoints, gaps and lens radii of sphere pairs closer than ``size``."""
+    """Midpoints, gaps and lens radii of sphere pairs closer than ``size``, and of spheres
+    closer than ``size`` to a box face that is not periodic (a plane is a sphere of infinite
+    radius: the lens radius is ``2 r``)."""
     from rvegen.neighbours import neighbour_pairs
 
     bodies = prepared.bodies
@@ -138,8 +141,18 @@ def _gap_pairs(prepared: Prepared, size: float) -> tuple[NDArray, NDArray, NDArr
     close = (gap > 0) & (gap < size)
     first, second, separation, gap = first[close], second[close], separation[close], gap[close]
     direction = -separation / np.linalg.norm(separation, axis=1)[:, None]  # from first to second
-    middle = bodies.center[first] + direction * (r[first] + 0.5 * gap)[:, None]
-    return middle, gap, _lens_radius(r[first], r[second])
+    middle = [bodies.center[first] + direction * (r[first] + 0.5 * gap)[:, None]]
+    gaps, lenses = [gap], [_lens_radius(r[first], r[second])]
+    for axis in np.flatnonzero(~bodies.periodic):
+        for side, sign in ((0, -1.0), (1, 1.0)):
+            clear = sign * (prepared.box[side, axis] - bodies.center[:, axis]) - r
+            near = np.flatnonzero((clear > 0) & (clear < size))
+            point = bodies.center[near].copy()
+            point[:, axis] += sign * (r[near] + 0.5 * clear[near])
+            middle.append(point)
+            gaps.append(clear[near])
+            lenses.append(2.0 * r[near])
+    return np.concatenate(middle), np.concatenate(gaps), np.concatenate(lenses)
 
 
 def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tuple[list[int], float]:
@@ -170,8 +183,10 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tu
         finest = min(finest, s_min)
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
-        fields.append(_size_field(gmsh, distance,
-                                  f"{LENS_FACTOR * factor!r} * ({g!r} + D * D / {r!r})"))
+        lens = f"{LENS_FACTOR * factor!r} * ({g!r} + D * D / {r!r})"
+        if GRADING:
+            lens = f"Min({lens}, {LENS_FACTOR * factor * g!r} + {GRADING!r} * D)"
+        fields.append(_size_field(gmsh, distance, lens))
     return fields, finest
 
 

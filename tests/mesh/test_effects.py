@@ -76,6 +76,43 @@ def test_cuts_move_away_from_tangent_faces(small_bed):
     assert box[0, 2] < 0.0 and "zmin_moved_to" in prepared.report["cuts"]
 
 
+def test_with_gaps_planes_move_to_leave_a_film_of_a_quarter_element_or_a_tenth_radius(small_bed):
+    """A film of matrix 0.01 r thick (the floor spheres of a gap bed) fills with flat
+    elements: with a contact effect the floor moves until every sphere clears it by
+    max(0.1 r, h / 4); without one, by the tolerance only."""
+    for size, film in ((0.2, 0.1 * 0.99), (0.8, 0.2)):  # the shrunk radius is 0.99
+        prepared = prepare(small_bed, MeshSpec(contacts="gap", size=size))
+        bodies, box = prepared.bodies, prepared.box
+        clear = bodies.center[:, 2] - bodies.radius - box[0, 2]
+        assert np.min(clear) == pytest.approx(film)
+    plain = prepare(small_bed, MeshSpec())
+    clear = plain.bodies.center[:, 2] - plain.bodies.radius - plain.box[0, 2]
+    assert np.min(clear) == pytest.approx(0.02)
+
+
+def test_a_periodic_window_moves_until_it_clears_every_sphere_by_a_tenth_of_its_radius():
+    """Two spheres clear the x planes by 0.05 r (beyond the 0.02 tolerance, but their film
+    of matrix, or cap, makes flat elements): the window moves; spheres that clear every
+    plane by 0.1 r leave it where it is."""
+    from rvegen.mesh.effects import _GOOD_CLEARANCE
+
+    def window(x):
+        packing = Packing.spheres(np.array([[x[0], 2.0, 2.0], [x[1], 6.0, 2.0]]), np.ones(2),
+                                  box=np.array([[0.0, 0.0, 0.0], [10.0, 8.0, 4.5]]),
+                                  periodic=(True, True, False))
+        prepared = prepare(packing, MeshSpec(face_tolerance=0.02))
+        lo, hi = prepared.box[:, 0]
+        extents = np.r_[packing.center[:, 0] - 1.0, packing.center[:, 0] + 1.0]
+        clear = np.abs(extents[:, None] - np.array([lo, hi])[None, :]
+                       - 10.0 * np.round((extents[:, None] - np.array([lo, hi])) / 10.0))
+        return prepared.report["cuts"]["x_window_offset"], float(clear.min())
+
+    offset, clear = window([1.05, 7.0])
+    assert offset > 0.0 and clear >= _GOOD_CLEARANCE - 1e-12
+    offset, clear = window([1.5, 6.0])
+    assert offset == 0.0 and clear == pytest.approx(0.5)
+
+
 def test_analytic_volumes_add_up(small_bed):
     prepared = prepare(small_bed, MeshSpec(contacts="neck"))
     volumes = analytic_phase_volumes(prepared)
