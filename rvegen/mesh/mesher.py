@@ -479,13 +479,13 @@ def _straighten_invalid(gmsh: Any, threshold: float = 0.0) -> tuple[set[int], fl
             continue
         jac = np.asarray(gmsh.model.mesh.getElementQualities(etags, "minDetJac"))
         invalid = jac <= 0
-        bad = invalid.copy()
+        low = invalid.copy()
         if threshold > 0.0:
-            bad |= np.asarray(gmsh.model.mesh.getElementQualities(etags, "minSICN")) < threshold
+            low |= np.asarray(gmsh.model.mesh.getElementQualities(etags, "minSICN")) < threshold
         # an inverted element goes straight at once; one merely below the threshold loses
         # half its edges' curvature per pass, so that it keeps what it can
-        pull = np.where(invalid, 1.0, 0.5)[bad]
-        bad = np.flatnonzero(bad)
+        pull = np.where(invalid, 1.0, 0.5)[low]
+        bad = np.flatnonzero(low)
         if not bad.size:
             continue
         connectivity = np.asarray(enodes, dtype=np.int64).reshape(-1, 10)[bad]
