@@ -86,17 +86,20 @@ def write(rows: list[dict]) -> None:
         lines.append(f"| {r['bed']} ({r['particles']}) | {r['contacts']} | {r['remedy']} | "
                      f"{r['elements']:,} | {r['seconds']:.1f} | {r['sicn_min']:.3f} | "
                      f"{r['sicn_p1']:.3f} | {r['below_01']} | {r['shrunk']} |")
-    lines += ["", "Reading: refinement fields at the contacts multiply the elements by 4 to 25 "
-              "and do not lift the worst element. On gap beds most of the worst elements are "
-              "matrix tetrahedra with all four nodes on one sphere, filling dents in "
-              "Frontal-Delaunay's sphere meshes; the rest lie where a box plane grazes a "
-              "sphere. Netgen's optimiser lifts two gap beds of three above 0.1, at 2 to 6 "
-              "times the time. MeshAdapt surfaces (`surface_algorithm`) lift the monosize "
-              "and lognormal gap beds, but not the bimodal one (its worst element is worse), "
-              "and on the lognormal neck bed they leave one element near 0 where Frontal-"
-              "Delaunay had none below 0.1: neither is a default yet. A wider face tolerance "
-              "lifts one bed, by shrinking bodies. Seconds compare within the table only "
-              "(this run shared the machine with other jobs).", "",
+    lines += ["", "Reading (rvegen 0.4, with sphere surfaces flipped to convex, windows that "
+              "clear the bodies by 0.1 r, on gap beds films of max(0.1 r, h/4) under planes "
+              "that move, and centre nodes in small spheres; docs/meshing.md): with no remedy "
+              "the monosize and lognormal gap beds and the monosize neck bed have no element "
+              "below SICN 0.1 (0.161, 0.168, 0.109; before, 0.082, 0.073, 0.087). The bimodal "
+              "gap and neck beds keep 8 each (0.055, 0.071), and the lognormal neck bed is "
+              "worse than before (0.011, from 0.118: the moved window and the flips, each). "
+              "Refinement fields at the contacts multiply the elements by 3 to 26 and do not "
+              "lift the worst element. Netgen's optimiser lifts the bimodal gap bed a little "
+              "(0.073) at 4 times the time. A wider face tolerance changes nothing on gap beds "
+              "now and on the monosize neck bed leaves 16 elements below 0.1. MeshAdapt "
+              "surfaces now leave slivers inside spheres (0.003 on two gap beds and the "
+              "bimodal neck bed). Seconds compare within the table only (this run shared the "
+              "machine with other jobs).", "",
               "<!-- /contact-quality -->"]
     page = DOCS / "meshing_benchmarks.md"
     text = page.read_text()

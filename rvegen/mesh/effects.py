@@ -263,12 +263,13 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
     tol = spec.face_tolerance
     moved: dict[str, float] = {}
     neck_scale = np.array([n.radius / spec.neck_radius for n in necks])
-    # with a contact effect (whose elements are to be well shaped), the film of matrix
-    # between a body and a plane that moves away from it: a tenth of the body's size, and
-    # a quarter of the element size (a film 0.1 r thick under elements of size r still held
-    # flat ones: SICN 0.05, seed 225 of the study); without one, the tolerance
+    # with gaps, the film of matrix between a body and a plane that moves away from it: a
+    # tenth of the body's size, and a quarter of the element size (a film 0.1 r thick under
+    # elements of size r still held flat ones: SICN 0.05, seed 225 of the study). Otherwise
+    # the tolerance: on a bimodal neck bed the wider film moved the top plane onto a worse
+    # place (SICN 0.055 -> 0.021), and without a contact effect no quality is promised
     film = (np.maximum(_GOOD_CLEARANCE * scale, _FILM * spec.element_size(r_min))
-            if spec.contacts is not None else tol * scale)
+            if spec.contacts == "gap" else tol * scale)
     for axis in range(3):
         lo, hi = _extents(bodies, axis)
         length = float(box[1, axis] - box[0, axis])

@@ -185,7 +185,10 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     clock = time.perf_counter()
     progress(f"geometry: {prepared.bodies.n} particles with their periodic images, fragment")
     build_model(gmsh, prepared, model)
-    _embed_centres(gmsh, model, prepared, size)
+    if spec.optimizer != "netgen":
+        # gmsh's Netgen optimiser ends the process (no message, no exception) on a mesh
+        # with embedded points: a 19-sphere periodic gap bed, gmsh 4.15
+        _embed_centres(gmsh, model, prepared, size)
     timings["geometry"] = time.perf_counter() - clock
     phase_of_volume = add_physical_groups(gmsh, model, prepared.bodies.phase, names)
     set_periodic(gmsh, model, prepared.box)
@@ -408,17 +411,40 @@ def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
         gmsh.model.mesh.optimize("HighOrderElastic")
         _restore_nodes(gmsh, corners)
         _enforce_periodic_nodes(gmsh, reach=0.25 * size)
-        straight: set[int] = set()
-        for _ in range(16):
-            moved, volume = _straighten_invalid(gmsh, CURVED_QUALITY)
-            if not moved:
+        curved = _all_nodes(gmsh)
+        # passes that halve the curvature of elements below CURVED_QUALITY, then passes
+        # that straighten the inverted ones only; if one is still inverted (seed 287 of the
+        # study: one element at SICN -0.047 after the halving), the curving is put back and
+        # only the inverted elements are straightened, as before 0.4
+        for thresholds in ((CURVED_QUALITY, 0.0), (0.0,)):
+            swept = 0.0
+            straight: set[int] = set()
+            for threshold in thresholds:
+                for _ in range(16):
+                    moved, volume = _straighten_invalid(gmsh, threshold)
+                    if not moved:
+                        break
+                    straight |= moved
+                    swept += 2.0 * volume  # the periodic copies a straightened node takes along
+                    # a straightened node on a periodic face takes its partner along, so that
+                    # putting copies back on their masters cannot curve it again
+                    _enforce_periodic_nodes(gmsh, straight, reach=0.25 * size)
+            if thresholds == (0.0,) or not _any_inverted(gmsh):
                 break
-            straight |= moved
-            swept += 2.0 * volume  # the periodic copies a straightened node takes along
-            # a straightened node on a periodic face takes its partner along, so that
-            # putting copies back on their masters cannot curve it again
-            _enforce_periodic_nodes(gmsh, straight, reach=0.25 * size)
+            _restore_nodes(gmsh, curved)
     return swept
+
+
+def _all_nodes(gmsh: Any) -> tuple[np.ndarray, np.ndarray]:
+    tags, coords, _ = gmsh.model.mesh.getNodes()
+    return np.asarray(tags, dtype=np.int64), np.asarray(coords).reshape(-1, 3).copy()
+
+
+def _any_inverted(gmsh: Any) -> bool:
+    types, tags, _ = gmsh.model.mesh.getElements(3)
+    return any(etype == 11 and np.any(np.asarray(
+        gmsh.model.mesh.getElementQualities(etags, "minDetJac")) <= 0)
+        for etype, etags in zip(types, tags))
 
 
 def _corner_nodes(gmsh: Any) -> tuple[np.ndarray, np.ndarray]:

@@ -78,7 +78,7 @@ def test_cuts_move_away_from_tangent_faces(small_bed):
 
 def test_with_gaps_planes_move_to_leave_a_film_of_a_quarter_element_or_a_tenth_radius(small_bed):
     """A film of matrix 0.01 r thick (the floor spheres of a gap bed) fills with flat
-    elements: with a contact effect the floor moves until every sphere clears it by
+    elements: with gaps the floor moves until every sphere clears it by
     max(0.1 r, h / 4); without one, by the tolerance only."""
     for size, film in ((0.2, 0.1 * 0.99), (0.8, 0.2)):  # the shrunk radius is 0.99
         prepared = prepare(small_bed, MeshSpec(contacts="gap", size=size))

@@ -468,3 +468,23 @@ def test_small_spheres_mesh_from_a_node_at_their_centre(small_bed) -> None:  # n
                                report["expected_phase_volumes"], report["volume_tolerance"],
                                report["phase_names"])
     assert certificate.ok, certificate.failures
+
+
+def test_netgen_optimiser_on_a_gap_bed_gets_no_embedded_centres_and_meshes() -> None:
+    """gmsh's Netgen optimiser ends the process, with no message, on a mesh with embedded
+    points (the centre nodes of small spheres): with optimizer = "netgen" none are put in."""
+    from rvegen.pipeline import pack
+    from rvegen.scene import parse_scene
+
+    raw = {"container": {"size": [6.0, 6.0, 4.0], "periodic": [True, True, False]},
+           "population": [{"name": "grains", "radius": 1.0}],
+           "packing": {"method": "drop", "seed": 3}}
+    packing = pack(parse_scene(raw)).packing
+    result = mesh_packing(packing, parse_mesh({"size": 0.5, "contacts": "gap",
+                                               "optimizer": "netgen", "formats": ["vtu"]}))
+    report = result.report
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures
+    assert report["quality"]["minSICN"]["min"] > 0.1  # measured: 0.161
