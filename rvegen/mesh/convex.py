@@ -80,8 +80,9 @@ def _interior_points(prepared: Prepared, particle: NDArray[np.int64],
     return centre
 
 
-def _edges(triangles: NDArray[np.int64]) -> tuple[NDArray, NDArray, NDArray, NDArray]:
-    """Interior edges: (first triangle, its local edge, second triangle, its local edge).
+def _edges(triangles: NDArray[np.int64]) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray]:
+    """Interior edges: (first triangle, its local edge, second triangle, its local edge),
+    and the sorted keys ``min * (n + 1) + max`` of every edge (n the largest node).
 
     An edge is interior when exactly two triangles of the same surface share it
     (the caller numbers nodes so that different surfaces never share an edge key).
@@ -96,7 +97,7 @@ def _edges(triangles: NDArray[np.int64]) -> tuple[NDArray, NDArray, NDArray, NDA
     # an edge two triangles share; one shared by three or more is not manifold: left alone
     pair = starts[count == 2]
     first, second = order[pair], order[pair + 1]
-    return first // 3, first % 3, second // 3, second % 3
+    return first // 3, first % 3, second // 3, second % 3, sorted_key[starts]
 
 
 def _fold(xyz: NDArray, triangles: NDArray, centre: NDArray,
@@ -134,7 +135,7 @@ def flip_to_convex(xyz: NDArray[np.float64], triangles: NDArray[np.int64],
     triangles = np.array(triangles, dtype=np.int64)
     flips = 0
     for _ in range(_PASSES):
-        t1, e1, t2, e2 = _edges(triangles)
+        t1, e1, t2, e2, present = _edges(triangles)
         if not len(t1):
             break
         fold = _fold(xyz, triangles, centre, t1, e1, t2, e2)
@@ -147,8 +148,6 @@ def flip_to_convex(xyz: NDArray[np.float64], triangles: NDArray[np.int64],
         a = triangles[t1[bad], (e1[bad] + 2) % 3]
         b = triangles[t2[bad], (e2[bad] + 2) % 3]
         width = int(triangles.max(initial=0)) + 1
-        present = np.unique(np.sort(np.c_[triangles.ravel(), triangles[:, [1, 2, 0]].ravel()],
-                                    axis=1) @ np.array([width, 1], dtype=np.int64))
         diagonal = np.minimum(a, b) * width + np.maximum(a, b)
         fresh = ~np.isin(diagonal, present)  # a flip onto an edge that exists is no flip
         used: set[int] = set()
@@ -169,11 +168,11 @@ def flip_to_convex(xyz: NDArray[np.float64], triangles: NDArray[np.int64],
         where1_, where2_ = np.array(where1), np.array(where2)
         new1_, new2_ = np.array(new1, dtype=np.int64), np.array(new2, dtype=np.int64)
         old = np.sign(_orientation(xyz, triangles[where1_], centre[where1_]))
-        scale = np.linalg.norm(xyz[new1_[:, 0]] - xyz[new1_[:, 2]], axis=1) ** 3
+        square = np.sum((xyz[new1_[:, 0]] - xyz[new1_[:, 2]]) ** 2, axis=1)  # a side of the quad, squared
         ok = ((np.sign(_orientation(xyz, new1_, centre[where1_])) == old)
               & (np.sign(_orientation(xyz, new2_, centre[where1_])) == old)
-              & (_area(xyz, new1_) > 1e-12 * scale ** (2 / 3))
-              & (_area(xyz, new2_) > 1e-12 * scale ** (2 / 3)))
+              & (_area(xyz, new1_) > 1e-12 * square)
+              & (_area(xyz, new2_) > 1e-12 * square))
         if not np.any(ok):
             break
         triangles[where1_[ok]] = new1_[ok]
@@ -190,7 +189,7 @@ def _area(xyz: NDArray, tri: NDArray) -> NDArray[np.float64]:
 def reflex_edges(xyz: NDArray[np.float64], triangles: NDArray[np.int64],
                  centre: NDArray[np.float64]) -> int:
     """Interior edges of a triangulated convex surface that fold inwards (a check)."""
-    t1, e1, t2, e2 = _edges(triangles)
+    t1, e1, t2, e2, _ = _edges(triangles)
     if not len(t1):
         return 0
     return int(np.sum(_fold(xyz, triangles, centre, t1, e1, t2, e2) > _FOLD))

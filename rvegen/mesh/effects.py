@@ -39,7 +39,7 @@ __all__ = ["Neck", "Prepared", "prepare"]
 
 _OFFSETS = 96  # candidate window offsets per periodic axis
 #: with a face tolerance, cuts aim to clear every body by this fraction of its size: a
-#: periodic window is moved unless it does, and a plane that moves goes this far. A body
+#: periodic window is moved unless it does, and with gaps a closed plane moves this far. A body
 #: 0.02 r from a plane (the tolerance) leaves a film of matrix, or a wedge of 11 degrees
 #: where the plane cuts it, filled with flat elements (SICN 0.02-0.07 on the study's gap beds)
 _GOOD_CLEARANCE = 0.1
@@ -268,8 +268,10 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
     # elements of size r still held flat ones: SICN 0.05, seed 225 of the study). Otherwise
     # the tolerance: on a bimodal neck bed the wider film moved the top plane onto a worse
     # place (SICN 0.055 -> 0.021), and without a contact effect no quality is promised
-    film = (np.maximum(_GOOD_CLEARANCE * scale, _FILM * spec.element_size(r_min))
-            if spec.contacts == "gap" else tol * scale)
+    band = tol * scale
+    if spec.contacts == "gap" and tol > 0.0:
+        band = np.maximum(band, np.maximum(_GOOD_CLEARANCE * scale,
+                                           _FILM * spec.element_size(r_min)))
     for axis in range(3):
         lo, hi = _extents(bodies, axis)
         length = float(box[1, axis] - box[0, axis])
@@ -289,11 +291,11 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
             # one sphere 0.012 above the floor moved it, 44 floor spheres were shrunk off
             # it and their necks parted); a sphere near it is settled onto it instead
             pinned = bool(np.any(on_floor))
-        if not pinned and (away := _away(floor, scale, tol, film)) > 0.0:
+        if not pinned and (away := _away(floor, band)) > 0.0:
             box[0, axis] -= away
             moved["xyz"[axis] + "min_moved_to"] = float(box[0, axis])
         top = box[1, axis] - hi
-        if (away := _away(top, scale, tol, film)) > 0.0:
+        if (away := _away(top, band)) > 0.0:
             box[1, axis] += away
             moved["xyz"[axis] + "max_moved_to"] = float(box[1, axis])
     report["cuts"] = moved
@@ -338,24 +340,21 @@ def _settle_on_floor(bodies: Packing, box: NDArray, spec: MeshSpec, necks: list[
     return on_floor, necks
 
 
-def _away(distance: NDArray, scale: NDArray, tol: float, film: NDArray) -> float:
+def _away(distance: NDArray, band: NDArray) -> float:
     """How far to move a non-periodic plane outward so that no body is nearer to it than
-    ``film`` (nor than ``tol`` times ``scale``); nothing moves without a tolerance.
+    its ``band`` (zero bands: nothing moves).
 
     ``distance`` is each body's extent to the plane, positive inside. Moving the plane
     out by ``m`` adds ``m`` to every distance; a move can bring a body that stuck out
     further into the band, so the band is cleared again until none is in it (the plane
     ends beyond every body, at worst).
     """
-    if tol <= 0.0:
-        return 0.0
-    clear = np.maximum(film, tol * scale)
     move = 0.0
     for _ in range(len(distance) + 1):
-        near = np.abs(distance + move) < clear
+        near = np.abs(distance + move) < band
         if not np.any(near):
             break
-        move += float(np.max(clear[near] - (distance[near] + move)))
+        move += float(np.max(band[near] - (distance[near] + move)))
     return move
 
 

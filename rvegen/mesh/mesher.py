@@ -460,9 +460,10 @@ def _corner_nodes(gmsh: Any) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _restore_nodes(gmsh: Any, saved: tuple[np.ndarray, np.ndarray]) -> None:
-    """Put back the corner nodes gmsh's elastic optimiser moved.
+    """Put back the nodes in ``saved`` that have moved since: the corner nodes gmsh's elastic
+    optimiser moved, or every node after a straightening that left an element inverted.
 
-    It should move only the edge nodes, but it also moved corner nodes and
+    The elastic optimiser should move only the edge nodes, but it also moved corner nodes and
     inverted corner tetrahedra (8 beds of the robustness study; seed 83: 2
     inverted). The straight-sided mesh is the one gmsh generated and optimised;
     only its curving is the elastic step's to change.
@@ -477,19 +478,20 @@ def _restore_nodes(gmsh: Any, saved: tuple[np.ndarray, np.ndarray]) -> None:
         gmsh.model.mesh.setNode(int(saved_tags[k]), saved_xyz[k].tolist(), [])
 
 
-#: a quadratic tetrahedron whose curving leaves it below this SICN goes back to straight edges
+#: a quadratic tetrahedron whose curving leaves it below this SICN loses half of its edges'
+#: curvature per pass (see _straighten_invalid)
 CURVED_QUALITY = 0.1
 
 
 def _straighten_invalid(gmsh: Any, threshold: float = 0.0) -> tuple[set[int], float]:
-    """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian, or a SICN
-    below ``threshold``, to the midpoints of their edges; returns the nodes moved and a
-    bound on the volume moved.
+    """Move the edge nodes of quadratic tetrahedra with a non-positive Jacobian to the
+    midpoints of their edges, and those of tetrahedra with a SICN below ``threshold``
+    halfway there; returns the nodes moved and a bound on the volume moved.
 
     Curving a thin element's edges onto a sphere (by the sagitta ``e^2 / 8 r``) can fold
     it nearly flat: on the study's order-2 beds, hundreds of elements per bed had a SICN
     below 0.1 (down to 1e-4) whose straight shape was fine. Straight, such an element has
-    its linear quality; the interface loses that element's curvature, bounded as below.
+    its linear quality; the interface loses (some of) that element's curvature, bounded as below.
 
     A mid-edge node moved by d changes a phase's volume through the interface
     faces on its edge (two at most): its quadratic shape function integrates

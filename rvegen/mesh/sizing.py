@@ -76,7 +76,6 @@ def _copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
 
 #: elements follow this multiple of the matrix's local thickness at a contact
 LENS_FACTOR = 1.5
-GRADING = 0.0
 
 
 def _size_field(gmsh: Any, distance: int, expression: str) -> int:
@@ -183,10 +182,8 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tu
         finest = min(finest, s_min)
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
-        lens = f"{LENS_FACTOR * factor!r} * ({g!r} + D * D / {r!r})"
-        if GRADING:
-            lens = f"Min({lens}, {LENS_FACTOR * factor * g!r} + {GRADING!r} * D)"
-        fields.append(_size_field(gmsh, distance, lens))
+        fields.append(_size_field(gmsh, distance,
+                                  f"{LENS_FACTOR * factor!r} * ({g!r} + D * D / {r!r})"))
     return fields, finest
 
 
