@@ -93,3 +93,28 @@ def test_sigterm_while_optimising_keeps_the_best_with_its_metrics(examples, tmp_
     with np.load(out / "packing.npz") as data:
         assert metrics["box_volume"] == pytest.approx(float(data["box_volume"]))
     assert metrics["solver_status"] == "interrupted" and metrics["certificate"]["ok"]
+
+
+def test_sigterm_right_after_gmsh_starts_reaches_python():
+    """gmsh's initialize resets SIGTERM to the default action in C; the session puts Python's back.
+
+    Without that, a SIGTERM between the session opening and the first long
+    gmsh call ended the process at once (exit -15), staging files left behind.
+    """
+    script = (
+        "import os, signal\n"
+        "from rvegen.errors import Terminated\n"
+        "from rvegen.mesh.session import gmsh_session\n"
+        "def stop(signum, frame):\n"
+        "    raise Terminated('terminated (SIGTERM)')\n"
+        "signal.signal(signal.SIGTERM, stop)\n"
+        "try:\n"
+        "    with gmsh_session():\n"
+        "        os.kill(os.getpid(), signal.SIGTERM)\n"
+        "        print('not delivered')\n"
+        "except Terminated:\n"
+        "    print('caught')\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, (proc.returncode, proc.stderr)
+    assert proc.stdout.strip() == "caught"

@@ -26,13 +26,24 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
     Errors inside gmsh raise Python exceptions (``General.AbortOnError``), so
     a failed stage cannot leave a session open or print past its caller.
     gmsh's own SIGINT handler (which ends the process at once) is not
-    installed: Python's stays.
+    installed, and Python's handlers are put back at once: ``initialize``
+    resets SIGTERM to the default action in C while Python still reports its
+    own handler, so a SIGTERM in the next moments would have ended the process
+    without a word (exit -15, staging files left behind).
     """
+    import signal
+    import threading
+
     import gmsh
 
     if gmsh.isInitialized():
         raise RuntimeError("a gmsh session is already open")
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
     gmsh.initialize(["rvegen"], readConfigFiles=False, interruptible=False)
+    if threading.current_thread() is threading.main_thread():
+        for number, handler in handlers.items():
+            if handler is not None:
+                signal.signal(number, handler)
     try:
         gmsh.option.setNumber("General.Terminal", 1 if verbose else 0)
         gmsh.option.setNumber("General.Verbosity", 5 if verbose else 2)
@@ -77,7 +88,7 @@ def interruptible(function: Callable[..., T], *args: Any,
             if heartbeat is not None and time.perf_counter() - last >= every:
                 last = time.perf_counter()
                 heartbeat(last - started)
-            for number, handler in handlers.items():  # gmsh installs its own at initialise
+            for number, handler in handlers.items():  # in case gmsh reset one in C
                 if handler is not None:
                     signal.signal(number, handler)
     except BaseException:
