@@ -4,7 +4,9 @@ Every particle becomes one solid (a sphere; an ellipsoid as a sphere under an
 affine map; a truncated cone; with ``contacts = "neck"`` a grown sphere cut flat
 on the radical plane of each neck). On each periodic axis, a solid that crosses the box is repeated
 at its periodic images. One boolean fragment with the box makes all interfaces
-shared; what lies outside the box is removed. Physical groups follow
+shared; what lies outside the box is removed. With a contact effect (pieces touch on
+coincident faces only) the model is glued group by group instead, and the matrix is a
+volume bounded by the faces no two pieces share (:func:`_build_glued`). Physical groups follow
 ``docs/formats.md``: ``matrix`` (phase 0), one volume group per population, and the
 box faces ``xmin`` ... ``zmax``.
 """
@@ -301,35 +303,162 @@ def build_model(gmsh: Any, prepared: Prepared, model: Model | None = None) -> Mo
     occ = gmsh.model.occ
     box = prepared.box
     size = box[1] - box[0]
-    box_tag = occ.addBox(*(float(v) for v in box[0]), *(float(v) for v in size))
     tools, owner = _particle_solids(gmsh, prepared)
+    model = model if model is not None else Model()
+    model.n_images = len(tools)
     # every piece now lies in the box; with a contact effect no two of them cross
     # (gaps part them, necks share whole flat disks): they and the box only touch
     # on coincident faces, which OpenCASCADE's gluing mode joins without
     # intersecting every face with every other
-    glue = prepared.report.get("contacts") in ("gap", "neck")
-    gmsh.option.setNumber("Geometry.OCCBooleanGlue", 1 if glue else 0)
-    try:
+    if prepared.report.get("contacts") in ("gap", "neck"):
+        _build_glued(gmsh, prepared, tools, owner, model)
+    else:
+        box_tag = occ.addBox(*(float(v) for v in box[0]), *(float(v) for v in size))
         _, children = occ.fragment([(3, box_tag)], tools, removeObject=False,
                                    removeTool=False)
-    finally:
-        gmsh.option.setNumber("Geometry.OCCBooleanGlue", 0)
-    particle: dict[int, int] = {}
-    for (_, tool), pieces in zip(tools, children[1:]):
-        for _, volume in pieces:
-            particle.setdefault(volume, owner[tool])
-    inside = [volume for _, volume in children[0]]  # the box's pieces: matrix and particles
-    tags = _keep_only(gmsh, inside)
-    model = model if model is not None else Model()
-    model.n_images = len(tools)
-    for old, new in zip(inside, tags):
-        model.volume_particle[new] = particle.get(old, -1)
-    for _, volume in gmsh.model.getEntities(3):
-        model.volume_particle.setdefault(volume, -1)
-        model.cad_volume[volume] = float(occ.getMass(3, volume))
+        particle: dict[int, int] = {}
+        for (_, tool), pieces in zip(tools, children[1:]):
+            for _, volume in pieces:
+                particle.setdefault(volume, owner[tool])
+        inside = [volume for _, volume in children[0]]  # the box's pieces: matrix and particles
+        tags = _keep_only(gmsh, inside)
+        for old, new in zip(inside, tags):
+            model.volume_particle[new] = particle.get(old, -1)
+        for _, volume in gmsh.model.getEntities(3):
+            model.volume_particle.setdefault(volume, -1)
+            model.cad_volume[volume] = float(occ.getMass(3, volume))
     model.face_surfaces = _faces(gmsh, box)
     model.periodic_pairs = _periodic_pairs(gmsh, model.face_surfaces, box, prepared.bodies.periodic)
     return model
+
+
+#: solids glued by one boolean when necks join them (see :func:`_glue_necks`)
+GLUE_GROUP = 150
+
+
+def _build_glued(gmsh: Any, prepared: Prepared, tools: list[tuple[int, int]],
+                 owner: dict[int, int], model: Model) -> None:
+    """The model of pieces that only touch on coincident faces (gaps, necks), without one global boolean.
+
+    One fragment of the box with every piece grew faster than linearly with
+    the pieces (a 1,102-sphere neck bed: 161 pieces glued in 4.5 s, 558 in
+    42 s, all 1,224 in 183 s, and the box with all of them 177 s). Instead:
+
+    1. necks are glued by spatial groups of :data:`GLUE_GROUP` pieces, each
+       with the pieces of earlier groups it touches (:func:`_glue_necks`);
+    2. the box's six faces, without its solid, are fragmented with the pieces
+       that reach them, which splits the faces and shares the cut faces;
+    3. the matrix is a discrete gmsh volume bounded by the parts of the box's
+       faces no piece covers and by every piece face no other piece shares.
+
+    The matrix is the box less the pieces, as before; its CAD volume is the
+    box's less theirs. (A matrix solid cut from the box would share each neck
+    disk with both its pieces, and gmsh's model keeps two volumes per face.)
+    """
+    occ = gmsh.model.occ
+    box = prepared.box
+    size = box[1] - box[0]
+    gmsh.option.setNumber("Geometry.OCCBooleanGlue", 1)
+    try:
+        if prepared.necks:
+            glued = _glue_necks(gmsh, tools, owner)
+            # a fresh model of the glued pieces alone (what they replaced stays behind)
+            tags = _keep_only(gmsh, [t for _, t in glued])
+            owner = {new: owner[old] for (_, old), new in zip(glued, tags)}
+            tools = [(3, t) for t in tags]
+        occ.synchronize()
+        boxes = _bounding_boxes(gmsh, [t for _, t in tools])
+        pad = 1e-6 * float(np.max(size))
+        on_face = np.any(boxes[:, :3] <= box[0] + pad, axis=1) | np.any(boxes[:, 3:] >= box[1] - pad,
+                                                                         axis=1)
+        # the box's six faces without its solid: no face then bounds a piece and the box
+        # too (gmsh's model keeps two volumes per face, and a third is lost)
+        box_tag = occ.addBox(*(float(v) for v in box[0]), *(float(v) for v in size))
+        occ.synchronize()
+        sides = [(2, abs(f)) for _, f in gmsh.model.getBoundary([(3, box_tag)], oriented=False)]
+        occ.remove([(3, box_tag)], recursive=False)
+        reaching = [tool for tool, flag in zip(tools, on_face) if flag]
+        if reaching:
+            _, children = occ.fragment(sides, reaching)
+            for (_, tool), images in zip(reaching, children[len(sides):]):
+                for _, volume in images:
+                    owner[volume] = owner[tool]
+        occ.synchronize()
+    finally:
+        gmsh.option.setNumber("Geometry.OCCBooleanGlue", 0)
+    uses: dict[int, int] = {}  # how many pieces each face bounds
+    for _, volume in gmsh.model.getEntities(3):
+        model.volume_particle[volume] = owner[volume]
+        model.cad_volume[volume] = float(occ.getMass(3, volume))
+        for _, face in gmsh.model.getBoundary([(3, volume)], oriented=False):
+            uses[abs(face)] = uses.get(abs(face), 0) + 1
+    # the matrix is bounded by the parts of the box's faces no piece covers and by every
+    # piece face that no other piece shares and that is not on a box face
+    on_box = {face for faces in _faces(gmsh, box).values() for face in faces}
+    faces = [face for _, face in gmsh.model.getEntities(2)
+             if uses.get(face, 0) == 0 or (uses[face] == 1 and face not in on_box)]
+    matrix = gmsh.model.addDiscreteEntity(3, -1, faces)
+    model.volume_particle[matrix] = -1
+    model.cad_volume[matrix] = float(np.prod(size)) - sum(model.cad_volume.values())
+
+
+def _groups(centres: NDArray, most: int) -> list[NDArray]:
+    """Indices split by halving the longest extent until each group has at most ``most``."""
+    out = []
+    stack = [np.arange(len(centres))]
+    while stack:
+        index = stack.pop()
+        if len(index) <= most:
+            out.append(index)
+            continue
+        points = centres[index]
+        axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
+        order = index[np.argsort(points[:, axis], kind="stable")]
+        half = len(order) // 2
+        stack += [order[half:], order[:half]]
+    return out
+
+
+def _glue_necks(gmsh: Any, tools: list[tuple[int, int]], owner: dict[int, int]
+                ) -> list[tuple[int, int]]:
+    """Fragment neck-joined pieces group by group; returns each piece's glued solid.
+
+    A group is fragmented with the pieces of earlier groups whose bounding
+    boxes meet its own, so every pair that touches is in one fragment
+    together. A piece fragmented again keeps the faces that fragment does
+    not touch (OpenCASCADE rebuilds only what it splits or merges), so what
+    an earlier group shared stays shared.
+    """
+    occ = gmsh.model.occ
+    current = [t for _, t in tools]
+    boxes = _bounding_boxes(gmsh, current)
+    scale = float(np.max(np.abs(boxes), initial=1.0))
+    pad = 1e-6 * scale
+    lo, hi = boxes[:, :3] - pad, boxes[:, 3:] + pad
+    groups = _groups(0.5 * (lo + hi), GLUE_GROUP)
+    group_of = np.empty(len(current), dtype=np.int64)
+    for g, members in enumerate(groups):
+        group_of[members] = g
+    particle_of = [owner[t] for t in current]
+    for g, members in enumerate(groups):
+        g_lo, g_hi = lo[members].min(axis=0), hi[members].max(axis=0)
+        earlier = np.flatnonzero((group_of < g) & np.all(lo <= g_hi, axis=1)
+                                 & np.all(hi >= g_lo, axis=1))
+        touch = [int(j) for j in earlier
+                 if np.any(np.all(lo[members] <= hi[j], axis=1) & np.all(hi[members] >= lo[j], axis=1))]
+        args = [int(i) for i in members] + touch
+        if len(args) < 2:
+            continue
+        _, children = occ.fragment([(3, current[args[0]])], [(3, current[j]) for j in args[1:]],
+                                   removeObject=False, removeTool=False)
+        for j, images in zip(args, children):
+            volumes = [t for d, t in images if d == 3]
+            if len(volumes) != 1:
+                raise RuntimeError(f"gluing the necks of particle {particle_of[j]} gave "
+                                   f"{len(volumes)} solids")
+            current[j] = int(volumes[0])
+            owner[current[j]] = particle_of[j]
+    return [(3, t) for t in current]
 
 
 def _keep_only(gmsh: Any, volumes: list[int]) -> list[int]:

@@ -393,9 +393,9 @@ def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
 
 def _optimize(gmsh: Any, spec: MeshSpec) -> None:
     if spec.optimizer == "default":
-        gmsh.model.mesh.optimize("")
+        gmsh.model.mesh.optimize("", force=True)
     elif spec.optimizer == "netgen":
-        gmsh.model.mesh.optimize("Netgen")
+        gmsh.model.mesh.optimize("Netgen", force=True)
 
 
 def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
@@ -408,7 +408,7 @@ def _order(gmsh: Any, spec: MeshSpec, size: float = math.inf) -> float:
         # curving edges onto the geometry can invert elements next to curved faces:
         # gmsh's elastic analogy untangles most; any left fall back to straight edges
         corners = _corner_nodes(gmsh)
-        gmsh.model.mesh.optimize("HighOrderElastic")
+        gmsh.model.mesh.optimize("HighOrderElastic", force=True)
         _restore_nodes(gmsh, corners)
         _enforce_periodic_nodes(gmsh, reach=0.25 * size)
         curved = _all_nodes(gmsh)

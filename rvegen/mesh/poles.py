@@ -76,13 +76,20 @@ def _features(prepared: Prepared) -> tuple[list[list[tuple[NDArray, float]]], li
     return planes, points
 
 
-def _clearance(poles: NDArray, planes: list[tuple[NDArray, float]], points: list[NDArray]) -> float:
-    """Smallest distance of the given pole points to any plane or contact point."""
-    best = np.inf
-    for normal, offset in planes:
-        best = min(best, float(np.min(np.abs(poles @ normal - offset))))
-    for point in points:
-        best = min(best, float(np.min(np.linalg.norm(poles - point, axis=1))))
+def _clearance(poles: NDArray, planes: list[tuple[NDArray, float]], points: list[NDArray]
+               ) -> NDArray[np.float64]:
+    """Smallest distance of each candidate's pole points to any plane or contact point.
+
+    ``poles`` is ``(candidates, m, 3)``; returns one clearance per candidate.
+    """
+    best = np.full(poles.shape[0], np.inf)
+    if planes:
+        normals = np.array([normal for normal, _ in planes])
+        offsets = np.array([offset for _, offset in planes])
+        best = np.minimum(best, np.abs(poles @ normals.T - offsets).min(axis=(1, 2)))
+    if points:
+        gaps = np.linalg.norm(poles[:, :, None, :] - np.array(points)[None, None], axis=3)
+        best = np.minimum(best, gaps.min(axis=(1, 2)))
     return best
 
 
@@ -110,15 +117,14 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
             continue
         stretch = bodies.rotation[k] @ np.diag(bodies.dims[k])  # unit sphere -> body
         centre = bodies.center[k]
-        scores = [_clearance(centre + np.array([1.0, -1.0])[:, None] * (stretch @ v), planes[k],
-                             points[k]) for v in _CANDIDATES]
-        pole = _CANDIDATES[int(np.argmax(scores))]
+        turned = _CANDIDATES @ stretch.T  # (candidates, 3)
+        poles = centre + np.stack([turned, -turned], axis=1)
+        pole = _CANDIDATES[int(np.argmax(_clearance(poles, planes[k], points[k])))]
         helper = np.eye(3)[int(np.argmin(np.abs(pole)))]
         first = np.cross(pole, helper)
         first /= np.linalg.norm(first)
-        seams = [np.cos(a) * first + np.sin(a) * np.cross(pole, first)
-                 for a in np.pi * np.arange(8) / 4]
-        seam_scores = [_clearance((centre + stretch @ s)[None, :], planes[k], points[k])
-                       for s in seams]
+        angles = np.pi * np.arange(8) / 4
+        seams = np.cos(angles)[:, None] * first + np.sin(angles)[:, None] * np.cross(pole, first)
+        seam_scores = _clearance((centre + seams @ stretch.T)[:, None, :], planes[k], points[k])
         frames[k] = _frame(pole, seams[int(np.argmax(seam_scores))])
     return frames

@@ -7,7 +7,7 @@ import pytest
 
 from rvegen.errors import StageError
 from rvegen.mesh.mesher import mesh_packing
-from rvegen.mesh.spec import MeshSpec
+from rvegen.mesh.spec import MeshSpec, parse_mesh
 from rvegen.packing import Packing
 from rvegen.verify_mesh import certify_mesh
 
@@ -111,3 +111,41 @@ def test_touching_spheres_without_an_effect_fail_with_a_cure_named(small_bed, mo
     message = str(info.value)
     assert "simulated meshing failure" in message
     assert "mesh.contacts" in message and "touch" in message
+
+
+def test_neck_beds_glued_in_small_groups_mesh_conforming_with_every_disk_shared(small_bed,
+                                                                              monkeypatch):
+    """Necks are glued group by group (no global boolean): with groups of 3 pieces, every
+    neck disk still bounds exactly two particles, the matrix is one volume bounded by what
+    no two pieces share, and the mesh certifies (conformity, periodic nodes, phase volumes)."""
+    import gmsh
+
+    from rvegen.mesh import geometry
+    from rvegen.mesh.effects import prepare
+    from rvegen.mesh.session import gmsh_session
+
+    spec = parse_mesh({"size": 0.5, "contacts": "neck", "formats": ["vtu"]})
+    monkeypatch.setattr(geometry, "GLUE_GROUP", 3)
+    prepared = prepare(small_bed, spec)
+    assert len(prepared.necks) > 10
+    with gmsh_session() as session:
+        model = geometry.build_model(session, prepared)
+        matrix = [v for v, p in model.volume_particle.items() if p < 0]
+        assert len(matrix) == 1 and session.model.getType(3, matrix[0]) == "Discrete volume"
+        shared = 0
+        for _, face in session.model.getEntities(2):
+            up, _ = session.model.getAdjacencies(2, face)
+            owners = {model.volume_particle[int(v)] for v in up}
+            if len(up) == 2 and -1 not in owners:
+                assert len(owners) == 2  # two particles, never a particle with itself
+                shared += 1
+        assert shared >= len(prepared.necks)  # a disk a periodic plane cuts is two faces
+        box = prepared.box
+        assert sum(model.cad_volume.values()) == pytest.approx(np.prod(box[1] - box[0]), rel=1e-9)
+    assert not gmsh.isInitialized()
+    result = mesh_packing(small_bed, spec)
+    report = result.report
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures

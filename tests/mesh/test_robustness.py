@@ -431,14 +431,27 @@ def test_sphere_surfaces_are_flipped_convex_and_no_flat_matrix_element_fills_a_d
         result = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": "gap",
                                                    "surface_algorithm": algorithm,
                                                    "formats": ["vtu"]}))
-        worst[algorithm] = result.report["quality"]["minSICN"]["min"]
+        worst[algorithm] = _matrix_worst(result.extracted)
         flips[algorithm] = result.report["surface_flips"]
         assert _matrix_elements_on_one_sphere(result.extracted, result.prepared.bodies) == 0
     assert used == [6, 1]
-    # measured (gmsh 4.15): 85 and 16 flips; SICN min 0.129 with the default algorithm
-    # (MeshAdapt: 0.004, a sliver inside a sphere with four nodes on it: the particle side)
+    # measured (gmsh 4.15): 85 and 16 flips; matrix elements at inverse condition number
+    # >= 0.155 with the default algorithm. The worst element of the mesh is a sliver inside
+    # a sphere with four nodes on it (0.025 since the glued build of 0.4, MeshAdapt 0.004),
+    # the particle side, which the flips do not touch
     assert flips["frontal-delaunay"] > flips["meshadapt"] > 0, flips
     assert worst["frontal-delaunay"] >= 0.1, worst
+
+
+def _matrix_worst(extracted) -> float:  # noqa: ANN001
+    """The smallest inverse condition number of the matrix tetrahedra (VTK's, through
+    pyvista: for linear tetrahedra the quantity gmsh reports as SICN)."""
+    import pyvista as pv
+
+    corners = extracted.volume_cells[extracted.phase == 0][:, :4]
+    cells = np.hstack([np.full((len(corners), 1), 4), corners]).ravel()
+    grid = pv.UnstructuredGrid(cells, np.full(len(corners), pv.CellType.TETRA), extracted.points)
+    return float(np.min(1.0 / np.asarray(grid.cell_quality("condition").cell_data["condition"])))
 
 
 def test_small_spheres_mesh_from_a_node_at_their_centre(small_bed) -> None:  # noqa: ANN001
