@@ -143,9 +143,5 @@ def test_neck_beds_glued_in_small_groups_mesh_conforming_with_every_disk_shared(
         box = prepared.box
         assert sum(model.cad_volume.values()) == pytest.approx(np.prod(box[1] - box[0]), rel=1e-9)
     assert not gmsh.isInitialized()
-    result = mesh_packing(small_bed, spec)
-    report = result.report
-    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
-                               report["expected_phase_volumes"], report["volume_tolerance"],
-                               report["phase_names"])
+    certificate = _certify(mesh_packing(small_bed, spec))
     assert certificate.ok, certificate.failures
