@@ -57,6 +57,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     previous = None
+    if args.command in ("run", "mesh"):  # before any thread exists and before the handler
+        from rvegen.mesh.session import prime
+
+        prime()
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:

@@ -17,6 +17,7 @@ __all__ = ["gmsh_session", "interruptible", "abandoned"]
 
 T = TypeVar("T")
 _ABANDONED: list[threading.Thread] = []
+_PRIMED: list[bool] = []
 
 
 @contextmanager
@@ -26,24 +27,17 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
     Errors inside gmsh raise Python exceptions (``General.AbortOnError``), so
     a failed stage cannot leave a session open or print past its caller.
     gmsh's own SIGINT handler (which ends the process at once) is not
-    installed, and Python's handlers are put back at once: ``initialize``
-    resets SIGTERM to the default action in C while Python still reports its
-    own handler, so a SIGTERM in the next moments would have ended the process
-    without a word (exit -15, staging files left behind).
+    installed, and gmsh is primed first (:func:`prime`), so Python's stay.
     """
-    import signal
     import threading
 
     import gmsh
 
     if gmsh.isInitialized():
         raise RuntimeError("a gmsh session is already open")
-    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
-    gmsh.initialize(["rvegen"], readConfigFiles=False, interruptible=False)
     if threading.current_thread() is threading.main_thread():
-        for number, handler in handlers.items():
-            if handler is not None:
-                signal.signal(number, handler)
+        prime()
+    gmsh.initialize(["rvegen"], readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 1 if verbose else 0)
         gmsh.option.setNumber("General.Verbosity", 5 if verbose else 2)
@@ -52,6 +46,31 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
         yield gmsh
     finally:
         gmsh.finalize()
+
+
+def prime() -> None:
+    """Initialise gmsh once in the main thread, and put Python's signal handlers back.
+
+    gmsh's first ``initialize`` (only the first) resets SIGTERM to the default
+    action in C, while Python still reports its own handler: a SIGTERM in the
+    moments after it ended the process without a word (exit -15, staging files
+    left behind), and from a worker thread no Python code can put the handler
+    back. Primed here, no later ``initialize`` touches it.
+    """
+    if _PRIMED or threading.current_thread() is not threading.main_thread():
+        return
+    import signal
+
+    import gmsh
+
+    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    if not gmsh.isInitialized():
+        gmsh.initialize(["rvegen"], readConfigFiles=False, interruptible=False)
+        gmsh.finalize()
+    for number, handler in handlers.items():
+        if handler is not None:
+            signal.signal(number, handler)
+    _PRIMED.append(True)
 
 
 def interruptible(function: Callable[..., T], *args: Any,
@@ -76,9 +95,17 @@ def interruptible(function: Callable[..., T], *args: Any,
 
     import signal
 
-    handlers = {number: signal.getsignal(number) for number in (signal.SIGINT, signal.SIGTERM)}
+    prime()
+    held = {signal.SIGINT, signal.SIGTERM}
+    handlers = {number: signal.getsignal(number) for number in held}
     worker = threading.Thread(target=work, name="rvegen-gmsh", daemon=True)
-    worker.start()
+    # the worker starts with both signals blocked (a thread inherits the mask), so they
+    # always reach the main thread, whatever gmsh does to their actions
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
+    try:
+        worker.start()
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
     import time
 
     started = last = time.perf_counter()
