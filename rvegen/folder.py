@@ -123,7 +123,8 @@ def verify_files(folder: str | os.PathLike, names: list[str], *, required: bool 
 
 @contextmanager
 def _signals_held() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back (delivered at the end) while files move."""
+    """Hold SIGINT and SIGTERM back (delivered at the end): while files move, and while
+    a thread starts that must never take them (it inherits the mask)."""
     import threading
 
     held = {signal.SIGINT, signal.SIGTERM}

@@ -366,7 +366,6 @@ def _build_glued(gmsh: Any, prepared: Prepared, tools: list[tuple[int, int]],
             tags = _keep_only(gmsh, [t for _, t in glued])
             owner = {new: owner[old] for (_, old), new in zip(glued, tags)}
             tools = [(3, t) for t in tags]
-        occ.synchronize()
         boxes = _bounding_boxes(gmsh, [t for _, t in tools])
         pad = 1e-6 * float(np.max(size))
         on_face = np.any(boxes[:, :3] <= box[0] + pad, axis=1) | np.any(boxes[:, 3:] >= box[1] - pad,

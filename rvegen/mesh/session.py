@@ -13,7 +13,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import Any, TypeVar
 
-__all__ = ["gmsh_session", "interruptible", "abandoned"]
+__all__ = ["gmsh_session", "interruptible", "abandoned", "prime"]
 
 T = TypeVar("T")
 _ABANDONED: list[threading.Thread] = []
@@ -29,14 +29,11 @@ def gmsh_session(threads: int = 1, verbose: bool = False) -> Iterator[Any]:
     gmsh's own SIGINT handler (which ends the process at once) is not
     installed, and gmsh is primed first (:func:`prime`), so Python's stay.
     """
-    import threading
-
     import gmsh
 
     if gmsh.isInitialized():
         raise RuntimeError("a gmsh session is already open")
-    if threading.current_thread() is threading.main_thread():
-        prime()
+    prime()
     gmsh.initialize(["rvegen"], readConfigFiles=False, interruptible=False)
     try:
         gmsh.option.setNumber("General.Terminal", 1 if verbose else 0)
@@ -93,19 +90,14 @@ def interruptible(function: Callable[..., T], *args: Any,
         except BaseException as exc:  # noqa: BLE001 - handed to the caller
             box["error"] = exc
 
-    import signal
+    from rvegen.folder import _signals_held
 
     prime()
-    held = {signal.SIGINT, signal.SIGTERM}
-    handlers = {number: signal.getsignal(number) for number in held}
     worker = threading.Thread(target=work, name="rvegen-gmsh", daemon=True)
-    # the worker starts with both signals blocked (a thread inherits the mask), so they
-    # always reach the main thread, whatever gmsh does to their actions
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, held)
-    try:
+    # the worker starts with SIGINT and SIGTERM blocked (a thread inherits the mask), so
+    # they always reach the main thread, whatever gmsh does to their actions
+    with _signals_held():
         worker.start()
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
     import time
 
     started = last = time.perf_counter()
@@ -115,9 +107,6 @@ def interruptible(function: Callable[..., T], *args: Any,
             if heartbeat is not None and time.perf_counter() - last >= every:
                 last = time.perf_counter()
                 heartbeat(last - started)
-            for number, handler in handlers.items():  # in case gmsh reset one in C
-                if handler is not None:
-                    signal.signal(number, handler)
     except BaseException:
         if worker.is_alive():
             _ABANDONED.append(worker)
