@@ -24,7 +24,7 @@ __all__ = [
     "__version__",
     "Packing", "load_packing", "save_packing",
     "Scene", "load_scene",
-    "PackResult", "pack", "measure", "run", "certify",
+    "PackResult", "pack", "measure", "run", "certify", "sweep",
     "RvegenError", "SceneError", "InputError", "StageError",
 ]
 
@@ -34,3 +34,10 @@ def certify(packing: Packing, **options):  # noqa: ANN201 - returns verify.Certi
     from rvegen.verify import certify as _certify
 
     return _certify(packing, **options)
+
+
+def sweep(path, out, **options):  # noqa: ANN001, ANN201 - returns a pandas DataFrame
+    """Run a sweep file on Dask; ``results.csv`` as a DataFrame (:func:`rvegen.sweep.engine.sweep`)."""
+    from rvegen.sweep.engine import sweep as _sweep
+
+    return _sweep(path, out, **options)

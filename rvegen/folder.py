@@ -41,7 +41,8 @@ from typing import Any
 from rvegen._version import __version__
 from rvegen.errors import InputError, StageError
 
-__all__ = ["RunFolder", "MANIFEST", "STAGES", "verify_files", "read_manifest", "sha256"]
+__all__ = ["RunFolder", "MANIFEST", "STAGES", "verify_files", "read_manifest", "sha256",
+           "take_lock"]
 
 MANIFEST = "run.json"
 LOCK = ".rvegen.lock"
@@ -73,6 +74,35 @@ def _stage_of(name: str) -> str | None:
     if top in ("report.html", "figures"):
         return "report"
     return None
+
+
+def take_lock(folder: Path, command: str) -> Any:
+    """Hold ``folder/.rvegen.lock`` (``flock``) for this process; the open handle keeps it.
+
+    Raises :class:`InputError` naming the holder when another process has it,
+    :class:`StageError` when the folder cannot be written.
+    """
+    import fcntl
+
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle = open(folder / LOCK, "a+", encoding="utf-8")  # noqa: SIM115
+    except OSError as exc:
+        raise StageError(f"cannot write to the output folder '{folder}': "
+                         f"{exc.strerror or exc}") from exc
+    try:
+        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read().strip() or "another process"
+        handle.close()
+        raise InputError(f"--out '{folder}' is in use by {holder}; wait for it to end "
+                         "or choose another folder") from None
+    handle.seek(0)
+    handle.truncate()
+    handle.write(f"process {os.getpid()} ({command}, since {_now()})\n")
+    handle.flush()
+    return handle
 
 
 def read_manifest(folder: str | os.PathLike) -> dict[str, Any] | None:
@@ -197,26 +227,7 @@ class RunFolder:
         """Create the folder if need be, take its lock, read the run it holds."""
         if self.path.exists() and not self.path.is_dir():
             raise InputError(f"--out '{self.path}': expected a folder, found a file")
-        try:
-            self.path.mkdir(parents=True, exist_ok=True)
-            handle = open(self.path / LOCK, "a+", encoding="utf-8")  # noqa: SIM115
-        except OSError as exc:
-            raise StageError(f"cannot write to the output folder '{self.path}': "
-                             f"{exc.strerror or exc}") from exc
-        import fcntl
-
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.seek(0)
-            holder = handle.read().strip() or "another process"
-            handle.close()
-            raise InputError(f"--out '{self.path}' is in use by {holder}; wait for it to end "
-                             "or choose another folder") from None
-        handle.seek(0)
-        handle.truncate()
-        handle.write(f"process {os.getpid()} ({self.command}, since {_now()})\n")
-        handle.flush()
+        handle = take_lock(self.path, self.command)
         self._lock = handle
         for stale in self.path.glob(_STAGING + "*"):  # left by a killed process; we hold the lock
             shutil.rmtree(stale, ignore_errors=True)

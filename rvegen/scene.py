@@ -372,6 +372,9 @@ def _check_optimize(container: Container, populations: tuple[Population, ...], p
 
 def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
     """Validate the tables of a scene (as ``tomllib`` returns them)."""
+    if "scene" in raw and ("vary" in raw or "seeds" in raw):
+        raise SceneError("scene", "a scene's tables, not a sweep file's (a file naming a base "
+                         "scene with seeds or [vary] is run by 'rvegen sweep')")
     for key in raw:
         if key not in ("container", "population", "packing", "analysis", "mesh", "report",
                        "limits"):
@@ -457,16 +460,21 @@ def load_scene(path: str | os.PathLike, overrides: list[str] | None = None) -> S
     4
     """
     path = Path(path)
+    raw, _ = read_toml(path, "scene file")
+    raw = apply_overrides(raw, overrides or [])
+    return parse_scene(raw, path)
+
+
+def read_toml(path: Path, what: str) -> tuple[dict[str, Any], str]:
+    """The tables and the text of a TOML file; a :class:`SceneError` naming ``what`` otherwise."""
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
-        raise SceneError(str(path), "a readable scene file", exc.strerror) from exc
+        raise SceneError(str(path), f"a readable {what}", exc.strerror) from exc
     except UnicodeDecodeError as exc:
-        raise SceneError(str(path), "a scene file in UTF-8 (TOML's encoding); byte "
+        raise SceneError(str(path), f"a {what} in UTF-8 (TOML's encoding); byte "
                          f"{exc.start} is not UTF-8") from exc
     try:
-        raw = tomllib.loads(text)
+        return tomllib.loads(text), text
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(str(path), f"valid TOML ({exc})") from exc
-    raw = apply_overrides(raw, overrides or [])
-    return parse_scene(raw, path)

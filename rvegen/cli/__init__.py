@@ -14,11 +14,12 @@ import sys
 from collections.abc import Sequence
 
 from rvegen._version import __version__
-from rvegen.cli import check, mesh, pack, report, run
+from rvegen.cli import check, mesh, pack, report, run, sweep
 
 __all__ = ["main"]
 
-_COMMANDS = {"run": run, "pack": pack, "mesh": mesh, "report": report, "check": check}
+_COMMANDS = {"run": run, "pack": pack, "mesh": mesh, "report": report, "check": check,
+             "sweep": sweep}
 
 
 def build_parser() -> argparse.ArgumentParser:
