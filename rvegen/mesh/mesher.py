@@ -336,6 +336,9 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
             found = _SPLIT.findall(str(exc))
             if not found or attempt == attempts - 1:
                 raise
+            # gmsh stops at the first periodic surface it cannot copy; every other curve
+            # pair split before that point is fixed in the same pass
+            found = list(dict.fromkeys([*found, *_split_pairs(gmsh)]))
             for _slave, n_slave, master, n_master in found:
                 count = max(int(n_slave), int(n_master))
                 if int(master) in fixed:
@@ -355,6 +358,29 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
             gmsh.model.mesh.clear()
     timings["curves_equalised"] = float(len(fixed))
     timings["surfaces_remeshed"] = float(len(fallback))
+
+
+def _split_pairs(gmsh: Any) -> list[tuple[str, str, str, str]]:
+    """Periodic curve pairs whose meshes differ in node count, as ``_SPLIT`` reads them.
+
+    After a failed 2-D pass these are the curves a surface mesher split on one
+    side of the box and not on the other, whether or not gmsh reached the
+    periodic surface that would have reported them.
+    """
+    curves = [tag for _, tag in gmsh.model.getEntities(1)]
+    if not curves:
+        return []
+    masters = gmsh.model.mesh.getPeriodic(1, curves)
+    counts: dict[int, int] = {}
+
+    def count(tag: int) -> int:
+        if tag not in counts:
+            counts[tag] = len(gmsh.model.mesh.getNodes(1, tag, includeBoundary=False)[0])
+        return counts[tag]
+
+    return [(str(c), str(count(c)), str(int(m)), str(count(int(m))))
+            for c, m in zip(curves, masters, strict=True)
+            if int(m) != c and count(c) != count(int(m))]
 
 
 #: 2-D algorithms tried, in order, on a surface the scene's algorithm left empty
