@@ -79,11 +79,14 @@ def _stage_of(name: str) -> str | None:
 def take_lock(folder: Path, command: str) -> Any:
     """Hold ``folder/.rvegen.lock`` (``flock``) for this process; the open handle keeps it.
 
-    Raises :class:`InputError` naming the holder when another process has it,
-    :class:`StageError` when the folder cannot be written.
+    Raises :class:`InputError` when ``folder`` is a file or another process
+    holds the lock (naming the holder), :class:`StageError` when the folder
+    cannot be written.
     """
     import fcntl
 
+    if folder.exists() and not folder.is_dir():
+        raise InputError(f"--out '{folder}': expected a folder, found a file")
     try:
         folder.mkdir(parents=True, exist_ok=True)
         handle = open(folder / LOCK, "a+", encoding="utf-8")  # noqa: SIM115
@@ -225,8 +228,6 @@ class RunFolder:
 
     def open(self) -> None:
         """Create the folder if need be, take its lock, read the run it holds."""
-        if self.path.exists() and not self.path.is_dir():
-            raise InputError(f"--out '{self.path}': expected a folder, found a file")
         handle = take_lock(self.path, self.command)
         self._lock = handle
         for stale in self.path.glob(_STAGING + "*"):  # left by a killed process; we hold the lock

@@ -190,21 +190,15 @@ def run_sweep(spec: SweepSpec, out: str | os.PathLike, *, scheduler: str | None 
               jobs: int = 1, isolate: bool = True, progress: bool = True,
               say: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
     """Run every realisation not already complete; returns the rows (see :func:`sweep`)."""
+    from rvegen.errors import InputError
+    from rvegen.folder import take_lock
 
     if workers is not None and workers < 1:
-        from rvegen.errors import InputError
-
         raise InputError(f"--workers: expected a count of at least 1, got {workers}")
     if jobqueue is not None:
         _jobqueue_document(jobqueue, jobs)  # a bad file or count is refused before any work
     realisations = spec.realisations()  # every scene validated before anything is written
     out = Path(out).resolve()
-    if out.exists() and not out.is_dir():
-        from rvegen.errors import InputError
-
-        raise InputError(f"--out '{out}': expected a folder, found a file")
-    from rvegen.folder import take_lock
-
     lock = take_lock(out, f"rvegen sweep {spec.source or ''}".strip())  # one sweep at a time
     try:
         return _run(spec, out, realisations, scheduler, workers, jobqueue, jobs, isolate,

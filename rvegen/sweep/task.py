@@ -86,12 +86,19 @@ def run_realisation(task: dict[str, Any]) -> dict[str, Any]:
         lines = [line.strip() for line in log.read_text(encoding="utf-8", errors="replace").splitlines()
                  if line.strip()] if log.is_file() else []
         error = lines[-1] if lines else f"rvegen run ended with status {child.returncode}"
-    row = row_from_folder(out, task, "ok" if error is None else "failed", error)
-    row.update({"seconds": wall, "peak_memory_mb": usage.ru_maxrss / 1024.0,
-                "exit_status": child.returncode, "worker": _worker_name()})
+    return _finished(task, error, wall, usage.ru_maxrss / 1024.0, child.returncode)
+
+
+def _finished(task: dict[str, Any], error: str | None, seconds: float, peak_mb: float,
+              exit_status: int) -> dict[str, Any]:
+    """The row of a realisation that ran, written to ``DIR/.sweep/rows/`` at once."""
     from rvegen.io import write_json
 
-    write_json(sweep_dir / ROWS / f"{task['name']}.json", {"key": task["key"], "row": _clean(row)})
+    row = row_from_folder(Path(task["out"]), task, "ok" if error is None else "failed", error)
+    row.update({"seconds": seconds, "peak_memory_mb": peak_mb, "exit_status": exit_status,
+                "worker": _worker_name()})
+    write_json(Path(task["sweep_dir"]) / ROWS / f"{task['name']}.json",
+               {"key": task["key"], "row": _clean(row)})
     return row
 
 
@@ -128,11 +135,10 @@ def _in_worker(task: dict[str, Any]) -> dict[str, Any]:
     where Linux allows it; it includes what the worker itself holds.
     """
     from rvegen.errors import RvegenError
-    from rvegen.io import write_json
     from rvegen.pipeline import run
     from rvegen.scene import load_scene
 
-    out, sweep_dir = Path(task["out"]), Path(task["sweep_dir"])
+    out = Path(task["out"])
     command = " ".join(["rvegen sweep (in worker): rvegen run", str(task["scene"]), "--out",
                         str(out), *(f"--set {item}" for item in task["overrides"])])
     with _ONE_AT_A_TIME:
@@ -146,11 +152,7 @@ def _in_worker(task: dict[str, Any]) -> dict[str, Any]:
             error = f"{type(exc).__name__}: {exc}"
         wall = time.perf_counter() - started
         peak = _peak_mb() if reset else math.nan
-    row = row_from_folder(out, task, "ok" if error is None else "failed", error)
-    row.update({"seconds": wall, "peak_memory_mb": peak, "exit_status": 0 if error is None else 1,
-                "worker": _worker_name()})
-    write_json(sweep_dir / ROWS / f"{task['name']}.json", {"key": task["key"], "row": _clean(row)})
-    return row
+    return _finished(task, error, wall, peak, 0 if error is None else 1)
 
 
 def _worker_name() -> str:
