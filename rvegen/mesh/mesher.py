@@ -337,10 +337,12 @@ def _generate_surfaces(gmsh: Any, timings: dict[str, float], attempts: int = 12)
             if not found or attempt == attempts - 1:
                 raise
             # gmsh stops at the first periodic surface it cannot copy; every other curve
-            # pair split before that point is fixed in the same pass
-            found = list(dict.fromkeys([*found, *_split_pairs(gmsh)]))
-            for _slave, n_slave, master, n_master in found:
-                count = max(int(n_slave), int(n_master))
+            # pair split before that point is fixed in the same pass, each master once
+            # (a master on a box edge has several copies) at the largest count seen
+            largest: dict[str, int] = {}
+            for _slave, n_slave, master, n_master in [*found, *_split_pairs(gmsh)]:
+                largest[master] = max(largest.get(master, 0), int(n_slave), int(n_master))
+            for master, count in largest.items():
                 if int(master) in fixed:
                     # split again at the count it was given: the curve's straight mesh
                     # still crosses a close curve in a surface's parameter plane (each
