@@ -265,6 +265,29 @@ def test_ctrl_c_loses_only_the_realisations_in_flight(tmp_path: Path) -> None:
     assert {status for status, _ in again.values()} <= {"ok", "cached"}, again
 
 
+def test_an_interrupt_while_a_result_is_read_keeps_that_realisation(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Ctrl-C inside ``Future.result`` (a finished task whose result the client has not read
+    yet): its row is the one the task saved, not ``pending``; the rest are ``skipped``."""
+    import distributed
+
+    from rvegen.sweep import run_sweep
+
+    def interrupted(self, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ARG001
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(distributed.Future, "result", interrupted)
+    path = _sweep_file(tmp_path, "seeds = 3\n")
+    out = tmp_path / "out"
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(load_sweep(path), out, workers=1, progress=False)
+    statuses = [r["status"] for r in _rows(out)]
+    assert "ok" in statuses and set(statuses) <= {"ok", "skipped"}, statuses
+    for row in _rows(out):
+        if row["status"] == "ok":
+            assert _certified(out / row["realisation"])
+
+
 FAKE_SBATCH = """#!/bin/bash
 # a stand-in for SLURM's sbatch: runs the job script on this machine, in its own session
 script="$(mktemp "$FAKE_SLURM/job-XXXX.sh")"

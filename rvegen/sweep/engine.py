@@ -44,22 +44,28 @@ def _task(spec: SweepSpec, realisation: Realisation, out: Path,
             "scene": str(spec.scene), "out": str(out / realisation.name), "sweep_dir": str(out)}
 
 
+def _saved_row(out: Path, task: dict[str, Any]) -> dict[str, Any] | None:
+    """The row a task saved when it finished (None: none, or not for this key)."""
+    from rvegen.io import read_json
+
+    saved = out / ROWS / f"{task['name']}.json"
+    if not saved.is_file():
+        return None
+    try:
+        document = read_json(saved, "sweep row")
+        if document.get("key") == task["key"]:
+            return dict(document["row"])
+    except Exception:  # noqa: BLE001 - an unreadable row counts as none
+        pass
+    return None
+
+
 def _cached_row(out: Path, task: dict[str, Any]) -> dict[str, Any] | None:
     """The row of a realisation already complete in ``out`` (None: it must run)."""
     folder = Path(task["out"])
     if not complete(folder, task["key"]):
         return None
-    from rvegen.io import read_json
-
-    saved = out / ROWS / f"{task['name']}.json"
-    row = None
-    if saved.is_file():
-        try:
-            document = read_json(saved, "sweep row")
-            if document.get("key") == task["key"]:
-                row = dict(document["row"])
-        except Exception:  # noqa: BLE001 - an unreadable row is rebuilt from the folder
-            row = None
+    row = _saved_row(out, task)
     if row is None:
         row = row_from_folder(folder, task, "ok")
         row.update({"seconds": math.nan, "peak_memory_mb": math.nan})
@@ -226,6 +232,8 @@ def _run(spec: SweepSpec, out: Path, realisations: list[Realisation], scheduler:
         cached = _cached_row(out, task)
         if cached is None:
             todo.append(index)
+            # a row saved by an earlier run of this realisation is not this run's
+            (out / ROWS / f"{task['name']}.json").unlink(missing_ok=True)
             cached = {"realisation": task["name"], "seed": task["seed"], **task["axes"],
                       "status": "pending", "error": None}
         rows.append(cached)
@@ -254,13 +262,16 @@ def _run(spec: SweepSpec, out: Path, realisations: list[Realisation], scheduler:
         finished = as_completed(futures, with_results=False)
         last_poll = 0.0
         for future in finished:
-            index = futures.pop(future)
+            # the future leaves ``futures`` only once its row is recorded: an interrupt
+            # before that finds it there and reads its row from the folder
+            index = futures[future]
             try:
                 row = future.result()
             except Exception as exc:  # noqa: BLE001 - a task that Dask gave up on is a failed row
                 row = row_from_folder(Path(tasks[index]["out"]), tasks[index], "failed",
                                       f"{type(exc).__name__}: {exc}")
             rows[index] = row
+            del futures[future]
             write_results(results, rows, first)
             running = None
             if not futures:
@@ -273,9 +284,9 @@ def _run(spec: SweepSpec, out: Path, realisations: list[Realisation], scheduler:
     except BaseException:
         for future, index in futures.items():
             future.cancel()
-            finished_row = _cached_row(out, tasks[index])  # done, its result not yet read
+            finished_row = _saved_row(out, tasks[index])  # done, its result not yet read
             if finished_row is not None:
-                rows[index] = finished_row | {"status": "ok"}
+                rows[index] = finished_row
                 continue
             rows[index]["status"] = "skipped"
             rows[index]["error"] = "the sweep was interrupted before it finished"
