@@ -362,36 +362,93 @@ def body_coordination(packing: Packing, tolerance: float) -> IntArray:
     times the median bounding radius.
     """
     from rvegen.shapes import bounding_radius
-    from rvegen.verify import close_pairs, separations
+    from rvegen.verify import pair_images, separations
 
     radius = bounding_radius(packing)
     reach = tolerance * float(np.median(radius)) if packing.n else 0.0
-    first, second = close_pairs(packing, radius, reach)
-    gap = separations(packing, first, second, good=reach, restarts=0, polish=False)
+    view, a, b, first, second = pair_images(packing, radius, reach)
+    gap = separations(view, a, b, good=reach, restarts=0, polish=False)
     touching = gap <= reach
     numbers = np.bincount(first[touching], minlength=packing.n) + np.bincount(second[touching],
                                                                               minlength=packing.n)
     return numbers.astype(np.int64)
 
 
+def nearest_surface_distances(packing: Packing) -> FloatArray:
+    """Each body's surface-to-surface distance to its nearest neighbour (through periodic
+    images; ``inf`` for a body alone).
+
+    Distances are the separations of :func:`rvegen.verify.separations` (exact supports). A
+    pair's distance is at least its bounding spheres' gap, so once a body has a neighbour
+    at ``d <= reach`` among the pairs whose bounding spheres are less than ``reach`` apart,
+    no other pair can be nearer; ``reach`` doubles until that holds for every body.
+    """
+    from rvegen.shapes import bounding_radius
+    from rvegen.verify import pair_images, separations
+
+    n = packing.n
+    nearest = np.full(n, np.inf)
+    if n == 0:
+        return nearest
+    radius = bounding_radius(packing)
+    reach = 0.5 * float(np.median(radius))
+    limit = float(np.linalg.norm(packing.size)) + 2.0 * float(radius.max())
+    while True:
+        view, a, b, first, second = pair_images(packing, radius, reach)
+        distance = np.maximum(separations(view, a, b, restarts=2, polish=False), 0.0)
+        nearest[:] = np.inf
+        np.minimum.at(nearest, first, distance)
+        np.minimum.at(nearest, second, distance)
+        if np.all(nearest <= reach) or reach > limit:
+            return nearest
+        reach *= 2.0
+
+
+def _distance_summary(values: FloatArray, scale: float) -> dict[str, object]:
+    """Mean, quantiles and a 20-bin histogram of finite distances (also relative to ``scale``)."""
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return {"n": 0}
+    counts, edges = np.histogram(finite, bins=20)
+    return {"n": int(finite.size), "mean": float(finite.mean()), "min": float(finite.min()),
+            "median": float(np.median(finite)), "max": float(finite.max()),
+            "relative_mean": float(finite.mean() / scale), "scale": scale,
+            "histogram": {"edges": edges.tolist(), "counts": counts.tolist()}}
+
+
 def analyse_bodies(packing: Packing, contact_tolerance: float) -> dict[str, object]:
     """Metrics of an optimised packing: solid fraction, container, contacts per body.
 
-    Keys: ``n_particles``, ``packing_density``, ``box``, ``box_volume``,
+    Keys: ``n_particles``, ``packing_density`` and ``volume_fraction`` (the same
+    number: solid volume over cell volume), ``box``, ``box_volume``, ``periodic``,
     ``solid_volume``, ``count_by_population``, ``mean_coordination``,
-    ``coordination_histogram``, ``coordination_by_population`` and
-    ``contact_tolerance`` (relative to the median bounding radius).
+    ``coordination_histogram``, ``coordination_by_population``,
+    ``contact_tolerance`` (relative to the median bounding radius),
+    ``orientation_tensor`` (per population, ``<p p^T>`` over the bodies' axes, null
+    for spheres; :mod:`rvegen.orientation`) and ``nearest_surface_distance``
+    (each body's distance to its nearest neighbour: mean, min, median, max and a
+    histogram, and the mean over the median bounding radius).
     """
-    from rvegen.shapes import volumes
+    from rvegen.orientation import orientation_tensor
+    from rvegen.shapes import bounding_radius, volumes
 
     solid = volumes(packing)
     box_volume = float(np.prod(packing.size))
     numbers = body_coordination(packing, contact_tolerance)
     names = [_population_name(packing, k) for k in range(int(packing.phase.max(initial=-1)) + 1)]
+    tensors = {}
+    for k, name in enumerate(names):
+        mine = packing.phase == k
+        tensors[name] = orientation_tensor(packing.kind[mine], packing.dims[mine], packing.rotation[mine])
+    scale = float(np.median(bounding_radius(packing))) if packing.n else 1.0
     return {"n_particles": packing.n, "packing_density": float(solid.sum() / box_volume),
-            "box": packing.box.tolist(), "box_volume": box_volume, "solid_volume": float(solid.sum()),
+            "volume_fraction": float(solid.sum() / box_volume),
+            "box": packing.box.tolist(), "box_volume": box_volume, "periodic": packing.periodic.tolist(),
+            "solid_volume": float(solid.sum()),
             "count_by_population": {name: int(np.sum(packing.phase == k)) for k, name in enumerate(names)},
             "mean_coordination": float(numbers.mean()) if packing.n else 0.0,
             "coordination_histogram": coordination_histogram(numbers),
             "coordination_by_population": _by_population(packing, numbers),
-            "contact_tolerance": float(contact_tolerance)}
+            "contact_tolerance": float(contact_tolerance),
+            "orientation_tensor": tensors,
+            "nearest_surface_distance": _distance_summary(nearest_surface_distances(packing), scale)}

@@ -22,6 +22,7 @@ from rvegen.distributions import SizeDistribution
 from rvegen.errors import SceneError
 from rvegen.limits import Limits, parse_limits
 from rvegen.mesh.spec import MeshSpec, parse_mesh
+from rvegen.orientation import LAWS, SPREAD_LAWS, OrientationLaw
 from rvegen.tables import Table as _Table
 
 __all__ = [
@@ -65,6 +66,7 @@ class Population:
     number_fraction: float
     count: int | None = None
     dims: tuple[float, float, float] | None = None
+    orientation: OrientationLaw | None = None  # method 'optimize': the drawn orientations
 
 
 @dataclass(frozen=True)
@@ -87,6 +89,7 @@ class PackingSpec:
     hessian: str = "exact"
     smoothing: float = 1e-2
     rounds: int = 200
+    target_fraction: float | None = None
 
 
 @dataclass(frozen=True)
@@ -205,8 +208,40 @@ def _population(data: Any, index: int) -> tuple[Population, float | None]:
     count = table.integer("count", None, minimum=1)
     if count is not None and fraction is not None:
         raise SceneError(table.entry("count"), "either count or number_fraction, not both")
+    orientation = _orientation(table, shape)
     table.finish()
-    return Population(name, shape, radius, 1.0, count, dims), fraction
+    return Population(name, shape, radius, 1.0, count, dims, orientation), fraction
+
+
+def _orientation(table: _Table, shape: str) -> OrientationLaw | None:
+    """A population's ``orientation`` law with its ``axis`` and ``spread`` (degrees)."""
+    if not table.has("orientation"):
+        for key in ("axis", "spread"):
+            if table.has(key):
+                raise SceneError(table.entry(key), f"no {key} without an orientation law "
+                                 f"(orientation = {' | '.join(repr(v) for v in LAWS)})", table.get(key))
+        return None
+    if shape == "sphere":
+        raise SceneError(table.entry("orientation"), "no orientation for shape 'sphere' (a sphere "
+                         "has no axis to orient)", table.get("orientation"))
+    law = table.choice("orientation", LAWS)
+    axis = table.triple("axis", float, [0.0, 0.0, 1.0])
+    norm = math.sqrt(sum(v * v for v in axis))
+    if norm == 0.0:
+        raise SceneError(table.entry("axis"), "a non-zero direction [x, y, z]", list(axis))
+    if law in SPREAD_LAWS:
+        spread = table.number("spread", positive=True)
+        if spread > 90.0:
+            raise SceneError(table.entry("spread"), "an angle in degrees, at most 90", spread)
+    else:
+        if table.has("spread"):
+            raise SceneError(table.entry("spread"), "no spread for orientation "
+                             f"'{law}' (only for {' and '.join(repr(v) for v in SPREAD_LAWS)})",
+                             table.get("spread"))
+        spread = 0.0
+    if law == "random" and table.has("axis"):
+        raise SceneError(table.entry("axis"), "no axis for orientation 'random'", list(axis))
+    return OrientationLaw(law, tuple(v / norm for v in axis), spread)  # type: ignore[arg-type]
 
 
 def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
@@ -225,7 +260,7 @@ def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
             raise SceneError(f"population.{k}.count",
                              "a count for every population when one has a count")
         given = [int(c or 0) for c in counts]
-        return tuple(Population(p.name, p.shape, p.radius, c / sum(given), c, p.dims)
+        return tuple(Population(p.name, p.shape, p.radius, c / sum(given), c, p.dims, p.orientation)
                      for (p, _), c in zip(parsed, given))
     fractions = [f for _, f in parsed]
     if len(parsed) > 1 and any(f is None for f in fractions):
@@ -234,7 +269,7 @@ def _populations(raw: dict[str, Any]) -> tuple[Population, ...]:
                          "a positive number (or a count) for every population of a mixture")
     weights = [1.0 if f is None else float(f) for f in fractions]
     total = float(sum(weights))
-    return tuple(Population(p.name, p.shape, p.radius, w / total, None, p.dims)
+    return tuple(Population(p.name, p.shape, p.radius, w / total, None, p.dims, p.orientation)
                  for (p, _), w in zip(parsed, weights))
 
 
@@ -248,9 +283,6 @@ def _container(raw: dict[str, Any], method: str) -> Container:
         if table.has("shape") and table.has("size"):
             raise SceneError("container.size", "either shape or size = [lx, ly] (a fixed base), not both")
         periodic = table.triple("periodic", bool, [False, False, False])
-        if any(periodic):
-            raise SceneError("container.periodic", "[false, false, false] for method 'optimize' "
-                             "(the optimised container has walls)", list(periodic))
         if table.has("size"):
             base = table.get("size")
             if (not isinstance(base, list) or len(base) != 2
@@ -259,10 +291,10 @@ def _container(raw: dict[str, Any], method: str) -> Container:
                 raise SceneError("container.size", "a fixed base [lx, ly] of two positive numbers for "
                                  "method 'optimize' (the height is optimised)", base)
             table.finish()
-            return Container((float(base[0]), float(base[1]), 0.0), (False, False, False), "base")
+            return Container((float(base[0]), float(base[1]), 0.0), periodic, "base")
         shape = table.choice("shape", CONTAINER_SHAPES, "cuboid")
         table.finish()
-        return Container((0.0, 0.0, 0.0), (False, False, False), shape)
+        return Container((0.0, 0.0, 0.0), periodic, shape)
     if table.has("shape"):
         raise SceneError("container.shape", "no shape for method 'drop' (give size = [x, y, z])",
                          table.get("shape"))
@@ -277,7 +309,7 @@ def _container(raw: dict[str, Any], method: str) -> Container:
 
 _DROP_KEYS = ("trials", "rolling", "step_angle", "max_particles", "stop_after_rejections")
 _OPTIMIZE_KEYS = ("starts", "time_limit", "gap", "rotations", "tolerance", "neighbour_radius",
-                  "hessian", "smoothing", "rounds")
+                  "hessian", "smoothing", "rounds", "target_fraction")
 
 
 def _packing(raw: dict[str, Any]) -> PackingSpec:
@@ -302,7 +334,11 @@ def _packing(raw: dict[str, Any]) -> PackingSpec:
             hessian=table.choice("hessian", ("exact", "lbfgs"), "exact"),
             smoothing=table.number("smoothing", 1e-2, positive=True),
             rounds=table.integer("rounds", 200, minimum=1),
+            target_fraction=table.number("target_fraction", None, positive=True),
         )
+        if spec.target_fraction is not None and spec.target_fraction >= 1.0:
+            raise SceneError("packing.target_fraction", "a solid fraction below 1 (solid volume / "
+                             "cell volume)", spec.target_fraction)
         if spec.smoothing > 0.1:
             raise SceneError("packing.smoothing", "a smoothing of at most 0.1", spec.smoothing)
         table.finish()

@@ -19,7 +19,8 @@ from rvegen.errors import InputError
 from rvegen.neighbours import neighbour_pairs
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 
-__all__ = ["Certificate", "certify", "certify_spheres", "certify_bodies", "close_pairs", "separations"]
+__all__ = ["Certificate", "certify", "certify_spheres", "certify_bodies", "close_pairs", "pair_images",
+           "separations"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -113,14 +114,11 @@ def certify(packing: Packing, *, bodies: bool | None = None, **kw: object) -> Ce
     Raises
     ------
     InputError
-        For a bed check of anything but spheres, or a body check of a periodic packing.
+        For a bed check of anything but spheres.
     """
     if bodies is None:
         bodies = packing.is_bodies
     if bodies:
-        if packing.periodic.any():
-            raise InputError("bodies can be certified only in a closed box; packing key 'periodic' is "
-                             f"{packing.periodic.tolist()}, expected all false")
         return certify_bodies(packing, **kw)  # type: ignore[arg-type]
     if not packing.is_spheres:
         kinds = sorted(set(packing.kind.tolist()))
@@ -398,12 +396,16 @@ def _polish(packing: Packing, i: int, j: int, n0: FloatArray) -> tuple[float, Fl
 
 def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
                    restarts: int = 12) -> Certificate:
-    """Check that convex bodies do not overlap and lie inside a closed box.
+    """Check that convex bodies do not overlap and lie inside their box or periodic cell.
 
     Parameters
     ----------
     packing
-        Spheres, ellipsoids and truncated cones in the box ``packing.box``.
+        Spheres, ellipsoids and truncated cones in the box ``packing.box``;
+        on its periodic axes (``packing.periodic``) bodies meet each other's
+        periodic images (their own too, in a cell smaller than twice their
+        reach) and may cross the faces, and a centre must lie in
+        ``[lo, hi)``.
     overlap_tolerance
         Penetration accepted, relative to the typical size (the median radius
         of the bodies' bounding spheres); also the reach accepted beyond a face.
@@ -426,7 +428,9 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
     discs' ``d.n + rho sqrt(1 - (n.a)^2)``. Pairs whose bounding spheres are
     apart need no witness. A pair left without one fails: the certificate can
     reject a packing it cannot prove, never pass one that overlaps by more
-    than the tolerance. Containment compares ``h(+-e_k)`` with the faces.
+    than the tolerance. Containment compares ``h(+-e_k)`` with the faces of
+    the axes that are not periodic. On periodic axes every image within reach
+    is a pair of its own (:func:`rvegen.neighbours.neighbour_pairs`).
     """
     from rvegen.shapes import bounding_radius
 
@@ -443,8 +447,8 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
                                     "outside_indices": list(range(min(packing.n, _SHOWN)))})
         certificate.failures.append("no_overlap: the packing holds non-finite centres or rotations")
         return certificate
-    first, second = close_pairs(packing, radius, tol)
-    value = separations(packing, first, second, -tol, restarts)
+    view, a, b, first, second = pair_images(packing, radius, tol)
+    value = separations(view, a, b, -tol, restarts)
     overlap = np.maximum(-value, 0.0) / scale if value.size else np.zeros(0)
     worst = int(np.argmax(overlap)) if overlap.size else -1
     n_bad = int(np.sum(overlap > overlap_tolerance))
@@ -457,12 +461,17 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
         certificate.failures.append(
             f"no_overlap: {n_bad} pair(s) without a separating plane within {overlap_tolerance:g} of the "
             f"typical size ({scale:.4g}); bodies {pair} overlap by up to {largest * scale:.3e}")
-    # containment
+    # containment: the body inside the faces; on a periodic axis its centre in [lo, hi)
     lo, hi = packing.box[0], packing.box[1]
     outside = np.zeros((packing.n, 3), dtype=bool)
     reach_out = np.zeros(packing.n)
     everyone = np.arange(packing.n)
     for axis in range(3):
+        if packing.periodic[axis]:
+            c = packing.center[:, axis]
+            outside[:, axis] = (c < lo[axis]) | (c >= hi[axis])
+            reach_out = np.maximum(reach_out, np.maximum(lo[axis] - c, c - hi[axis]))
+            continue
         e = np.zeros((packing.n, 3))
         e[:, axis] = 1.0
         top, _ = _body_support(packing, everyone, e)
@@ -481,6 +490,35 @@ def certify_bodies(packing: Packing, *, overlap_tolerance: float = 1e-6,
                                     f"{overlap_tolerance:g} of the typical size; first: {where}")
     certificate.ok = all(certificate.checks.values())
     return certificate
+
+
+def pair_images(packing: Packing, radius: FloatArray,
+                reach: float) -> tuple[Packing, IntArray, IntArray, IntArray, IntArray]:
+    """Pairs whose bounding spheres are less than ``reach`` apart, through periodic images.
+
+    Returns the packing to measure them in, the pairs' indices into it, and
+    the pairs' bodies in ``packing``. Without periodic axes that is
+    ``packing`` itself and :func:`close_pairs`; with them, the measured
+    packing holds the bodies, then the image of the second body of each pair
+    beside the first (a body and its own image are a pair when the cell is
+    small enough).
+    """
+    if not packing.periodic.any():
+        first, second = close_pairs(packing, radius, reach)
+        return packing, first, second, first, second
+    cutoff = 2.0 * float(radius.max(initial=0.0)) + reach
+    first, second, separation = neighbour_pairs(packing.center, packing.box, packing.periodic, cutoff)
+    near = np.linalg.norm(separation, axis=1) < radius[first] + radius[second] + reach
+    self_pair = (first == second) & ~np.any(separation != 0.0, axis=1)  # not an image: the body itself
+    keep = near & ~self_pair
+    first, second, separation = first[keep], second[keep], separation[keep]
+    n = packing.n
+    view = Packing(packing.box, packing.periodic, np.r_[packing.kind, packing.kind[second]],
+                   np.r_[packing.center, packing.center[first] - separation],
+                   np.r_[packing.rotation, packing.rotation[second]],
+                   np.r_[packing.dims, packing.dims[second]],
+                   np.r_[packing.phase, packing.phase[second]], list(packing.population_names))
+    return view, first, n + np.arange(first.size, dtype=np.int64), first, second
 
 
 def close_pairs(packing: Packing, radius: FloatArray, reach: float) -> tuple[IntArray, IntArray]:

@@ -219,11 +219,12 @@ def test_many_spheres_in_a_layered_bed() -> None:
     assert certify(unit_spheres(center, box)).details["unstable_indices"] == [len(center) - 1]
 
 
-def test_bodies_are_certified_only_in_a_closed_box() -> None:
+def test_bodies_in_a_periodic_cell_get_the_body_checks_only_spheres_a_bed_check() -> None:
     packing = pyramid()
     packing.kind[2] = TRUNCATED_CONE
-    with pytest.raises(InputError, match="only in a closed box"):
-        certify(packing)
+    assert packing.periodic.any()
+    certificate = certify(packing)  # through the periodic images; no stability for bodies
+    assert set(certificate.checks) == {"no_overlap", "inside"}
     with pytest.raises(InputError, match="spheres only"):
         certify(packing, bodies=False)
     assert isinstance(certify_spheres(pyramid()), Certificate)

@@ -59,6 +59,8 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
         kind += [_KINDS[pop.shape]] * int(pop.count)
         dims += [size] * int(pop.count)
         phase += [k] * int(pop.count)
+    periodic = (bool(container.periodic[0]), bool(container.periodic[1]), bool(container.periodic[2]))
+    laws = [getattr(pop, "orientation", None) for pop in populations]
     smoothing_start = max(0.1, spec.smoothing)
     bodies = Bodies.build(np.array(kind), np.array(dims, dtype=np.float64), smoothing_start)
     names = [p.name for p in populations]
@@ -68,7 +70,9 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
                    container=container.shape, base=base, neighbour_factor=spec.neighbour_radius,
                    tol=spec.tolerance, hessian=spec.hessian, smoothing=spec.smoothing,
                    smoothing_start=smoothing_start, rotate=spec.rotations,
-                   max_rounds=spec.rounds)
+                   max_rounds=spec.rounds, periodic=periodic,
+                   target_fraction=getattr(spec, "target_fraction", None),
+                   draw=_drawer(bodies, populations, laws, spec.rotations) if any(laws) else None)
 
     def packing_of(layout: Layout, history: list[dict[str, Any]] | None = None) -> Packing:
         extras: dict[str, Any] = {"box_volume": np.array(layout.volume)}
@@ -77,7 +81,7 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
             extras["history_start"] = np.array([h["start"] for h in rows], dtype=np.int64)
             extras["history_time"] = np.array([h["time"] for h in rows])
             extras["history_volume"] = np.array([h["volume"] for h in rows])
-        return to_packing(bodies, layout, phases, names, extras)
+        return to_packing(bodies, layout, phases, names, extras, periodic)
 
     def certify(layout: Layout) -> tuple[bool, str]:
         certificate = certify_bodies(packing_of(layout))
@@ -104,6 +108,8 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
         "best_start": result.best_start,
         "starts": result.starts,
         "history": result.history,
+        "target_fraction": opts.target_fraction,
+        "target_reached": result.status == "target reached",
         "seconds": result.seconds,
         "compile_seconds": result.compile_seconds,
         "hessian": spec.hessian,
@@ -112,3 +118,25 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
                            "is held up to r*smoothing short of it",
     }
     return packing, report
+
+
+def _drawer(bodies: Any, populations: Any, laws: list[Any],
+            rotate: bool) -> Callable[[np.random.Generator], np.ndarray]:
+    """Orientations of a random start under each population's law (internal rotations); a
+    population without one is uniformly random, or (``rotate`` False) in the packing frame."""
+    from rvegen.orientation import OrientationLaw, draw_rotations
+
+    def draw(rng: np.random.Generator) -> np.ndarray:
+        rotations = np.empty((bodies.n, 3, 3))
+        first = 0
+        for pop, law in zip(populations, laws):
+            count = int(pop.count)
+            if law is None and not rotate:
+                rotations[first:first + count] = np.eye(3)
+            else:
+                rotations[first:first + count] = draw_rotations(law or OrientationLaw(), bodies.kind[first],
+                                                                bodies.dims[first], count, rng)
+            first += count
+        return bodies.internal_rotation(rotations)
+
+    return draw

@@ -307,6 +307,26 @@ def pair_margins(c, rot, feat_type, feat_params, feat_body, body_feat_start, bod
 
 
 @nb.njit(cache=True)
+def axis_extents(rot, feat_type, feat_params, body_feat_start, body_feat_count, eps):
+    """``(N, 3, 2)`` reach of each body from its centre along ``-e_k`` and ``+e_k``
+    (smoothed supports, so never less than the body's own)."""
+    n = rot.shape[0]
+    out = np.empty((n, 3, 2))
+    g3 = np.empty(3)
+    h3 = np.empty((3, 3))
+    for b in range(n):
+        for k in range(3):
+            for side in range(2):
+                u = np.zeros(3)
+                u[k] = 1.0 if side == 1 else -1.0
+                best = -1e300
+                for f in range(body_feat_start[b], body_feat_start[b] + body_feat_count[b]):
+                    best = max(best, feature_support(feat_type[f], feat_params[f], rot[b].T @ u, eps, g3, h3))
+                out[b, k, side] = best
+    return out
+
+
+@nb.njit(cache=True)
 def _margin(c, rot, feat_type, feat_params, feat_body, start, count, i, j, n, eps, g3, h3):
     """Margin of pair (i, j) along unit ``n`` and its gradient in ``n``."""
     hi = -1e300

@@ -11,6 +11,7 @@ volume: the same minimiser as ``l w h``, scaled to order one for IPOPT.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -151,12 +152,20 @@ class Round:
     move: float
     max_turn: float
     eps: float = -1.0  # smoothing of the disc support in this round; < 0: the bodies' own
+    periodic: NDArray[np.bool_] | None = None  # periodic axes: no walls, pairs through images
+    shifts: IntArray | None = None  # (Q, 3) image of the pair's second body: c_j + shift * L
+    box_move: float = INF  # largest change of an edge in this round (periodic cells)
+    min_volume: float = 0.0  # > 0: the row  sum log L >= log(min_volume)  (a target fraction)
 
     def __post_init__(self) -> None:
         if self.eps < 0:
             self.eps = self.bodies.eps
         b = self.bodies
         n, q = b.n, self.pairs.shape[0]
+        self.periodic_axes: NDArray[np.bool_] = (np.zeros(3, dtype=bool) if self.periodic is None
+                                                 else np.asarray(self.periodic, dtype=bool))
+        self.pair_shifts: IntArray = (np.zeros((q, 3), dtype=np.int64) if self.shifts is None
+                                      else np.asarray(self.shifts, dtype=np.int64).reshape(q, 3))
         self.box_var = np.array(BOX_MODES[self.mode], dtype=np.int64)
         self.nbox = int(self.box_var.max()) + 1
         self.cvar = self.nbox + 3 * np.arange(n, dtype=np.int64)
@@ -165,11 +174,16 @@ class Round:
         self.bvar = self.nbox + 6 * n + 3 * q + np.arange(q, dtype=np.int64)
         self.nvar = self.nbox + 6 * n + 4 * q
         if q:
-            self.anchor = 0.5 * (self.centers[self.pairs[:, 0]] + self.centers[self.pairs[:, 1]])
+            image = self.centers[self.pairs[:, 1]] + self.pair_shifts * self._lengths0()
+            self.anchor = 0.5 * (self.centers[self.pairs[:, 0]] + image)
         else:
             self.anchor = np.zeros((1, 3))
         self._rows()
         self._structure()
+
+    def _lengths0(self) -> FloatArray:
+        return np.asarray(np.where(self.box_var >= 0, self.box, np.array([*self.fixed_base, 0.0])),
+                          dtype=np.float64)
 
     # -- layout ---------------------------------------------------------------
     def _rows(self) -> None:
@@ -178,6 +192,8 @@ class Round:
         fixed = {0: self.fixed_base[0], 1: self.fixed_base[1]}
         for f in range(b.feat_type.shape[0]):
             for k in range(3):
+                if self.periodic_axes[k]:
+                    continue  # no walls across a periodic axis
                 for s in (-1.0, 1.0):
                     feat.append(f)
                     mode.append(kn.AXIS_ROW)
@@ -214,7 +230,18 @@ class Round:
         self.row_tcoef = np.array(tcoef, dtype=np.float64)
         self.row_tvar = np.array(tvar, dtype=np.int64)
         self.m_support = len(feat)
-        self.m = self.m_support + self.pairs.shape[0]
+        q = self.pairs.shape[0]
+        self.m = self.m_support + q + (1 if self.min_volume > 0 else 0)
+        # rows of a pair's second body seen through a periodic image: the term
+        # sign * sum_a w_a shift_a L_a, bilinear in the plane normal and the edges
+        plane = self.row_mode == kn.PLANE_ROW
+        shifted = np.zeros(self.m_support, dtype=bool)
+        if q:
+            moved = np.any(self.pair_shifts != 0, axis=1)
+            shifted[plane] = moved[self.row_dir[plane]] & (self.row_sign[plane] < 0)
+        self.shift_rows = np.flatnonzero(shifted)
+        self.shift_k = self.pair_shifts[self.row_dir[self.shift_rows]].astype(np.float64)
+        self.shift_sign = self.row_sign[self.shift_rows]
 
     def _slot_vars(self) -> IntArray:
         """(M, 10) variable index of each Jacobian slot of the support rows, -1 if absent."""
@@ -237,8 +264,22 @@ class Round:
         norm_rows = self.m_support + np.repeat(np.arange(q), 3)
         norm_cols = (self.wvar[:, None] + np.arange(3)).ravel()
         self.jac_mask = mask
-        self.jac_rows = np.concatenate([rows[mask], norm_rows])
-        self.jac_cols = np.concatenate([slots[mask], norm_cols])
+        # d(shift term)/dL_a = sign shift_a w_a: one entry per (row, edge variable)
+        sr, sa = np.nonzero(self.shift_k != 0.0)
+        var = self.box_var[sa]
+        live = var >= 0
+        sr, sa, var = sr[live], sa[live], var[live]
+        skeys, self.shift_jac_inv = np.unique(sr * max(self.nbox, 1) + var, return_inverse=True)
+        self.shift_jac_r, self.shift_jac_a = sr, sa
+        shift_rows = self.shift_rows[skeys // max(self.nbox, 1)]
+        shift_cols = skeys % max(self.nbox, 1)
+        self.n_shift_jac = skeys.shape[0]
+        target_cols = np.unique(self.box_var[self.box_var >= 0]) if self.min_volume > 0 else np.zeros(0, int)
+        self.target_cols = target_cols
+        self.target_count = np.array([np.sum(self.box_var == v) for v in target_cols], dtype=np.float64)
+        target_rows = np.full(target_cols.shape[0], self.m_support + q)
+        self.jac_rows = np.concatenate([rows[mask], norm_rows, shift_rows, target_rows]).astype(np.int64)
+        self.jac_cols = np.concatenate([slots[mask], norm_cols, shift_cols, target_cols]).astype(np.int64)
         # Hessian: lower triangle of the (c, theta, w) blocks that are not zero.
         pairs_ij = [(i, j) for i in range(9) for j in range(i + 1) if not (i < 6 and j < 3)]
         pairs_ij = [(i, j) for i, j in pairs_ij if not (i >= 6 and j < 3 and i - 6 != j)]
@@ -250,16 +291,20 @@ class Round:
         box_vars = np.unique(self.box_var[self.box_var >= 0])
         bi = [int(a) for a in box_vars]
         obj_i = np.array(bi, dtype=np.int64)
+        # d2(shift term)/dw_a dL_a = sign shift_a (w after the edges: row w, column L)
+        shift_w = self.wvar[self.row_dir[self.shift_rows[sr]]] + sa
         keys = np.concatenate([hi * self.nvar + hj, norm_cols * self.nvar + norm_cols,
-                               obj_i * self.nvar + obj_i])
+                               obj_i * self.nvar + obj_i, shift_w * self.nvar + var])
         unique, inverse = np.unique(keys, return_inverse=True)
         self.hess_valid = valid
         self.hess_rows = unique // self.nvar
         self.hess_cols = unique % self.nvar
         n_rows_entries = int(valid.sum())
+        a0 = n_rows_entries + norm_cols.shape[0]
         self.hess_inv_rows = inverse[:n_rows_entries]
-        self.hess_inv_norm = inverse[n_rows_entries:n_rows_entries + norm_cols.shape[0]]
-        self.hess_inv_obj = inverse[n_rows_entries + norm_cols.shape[0]:]
+        self.hess_inv_norm = inverse[n_rows_entries:a0]
+        self.hess_inv_obj = inverse[a0:a0 + obj_i.shape[0]]
+        self.hess_inv_shift = inverse[a0 + obj_i.shape[0]:]
         self.obj_vars = obj_i
 
     # -- start and bounds -----------------------------------------------------
@@ -281,6 +326,12 @@ class Round:
         lo = np.full(self.nvar, -INF)
         hi = np.full(self.nvar, INF)
         lo[:self.nbox] = 1e-9
+        if math.isfinite(self.box_move) and self.box_move < INF:
+            for k in range(3):
+                var = self.box_var[k]
+                if var >= 0:
+                    lo[var] = max(1e-9, self.box[k] - self.box_move)
+                    hi[var] = self.box[k] + self.box_move
         n = self.bodies.n
         c = self.centers.ravel()
         lo[self.nbox:self.nbox + 3 * n] = c - self.move
@@ -291,14 +342,18 @@ class Round:
         return lo, hi
 
     def constraint_bounds(self) -> tuple[FloatArray, FloatArray]:
-        """Support rows are ``<= 0``; plane normals are unit vectors, ``1 - |w|^2 = 0``.
+        """Support rows are ``<= 0``; plane normals are unit vectors, ``1 - |w|^2 = 0``;
+        with a target fraction, ``log(l w h) >= log(min_volume)``.
 
         (With ``|w|^2 >= 1`` alone the rows are homogeneous in ``(w, beta)``
         and the planes could scale up without bound: IPOPT then wanders.)
         """
         lo = np.full(self.m, -INF)
+        hi = np.zeros(self.m)
         lo[self.m_support:] = 0.0
-        return lo, np.zeros(self.m)
+        if self.min_volume > 0:
+            lo[-1], hi[-1] = math.log(self.min_volume), INF
+        return lo, hi
 
     # -- evaluation -----------------------------------------------------------
     def lengths(self, x: FloatArray) -> FloatArray:
@@ -317,7 +372,23 @@ class Round:
                              b.feat_params,
                             b.feat_body, self.row_feat, self.row_mode, self.row_dir, self.row_sign,
                             self.row_gamma, self.row_tcoef, self.row_tvar, self.eps, jac, hess, val, jv, hv)
+        if self.shift_rows.size:
+            w = self.normals_of(x)[self.row_dir[self.shift_rows]]
+            kl = self.shift_k * self.lengths(x)
+            val[self.shift_rows] += self.shift_sign * np.einsum("ij,ij->i", w, kl)
+            if jac:
+                jv[self.shift_rows, 6:9] += self.shift_sign[:, None] * kl
         return val, jv, hv
+
+    def _shift_jacobian(self, x: FloatArray) -> FloatArray:
+        """Values of the shift term's edge derivatives, in the order of the structure."""
+        if self.n_shift_jac == 0:
+            return np.zeros(0)
+        r, a = self.shift_jac_r, self.shift_jac_a
+        w = self.normals_of(x)[self.row_dir[self.shift_rows[r]], a]
+        values = self.shift_sign[r] * self.shift_k[r, a] * w
+        return np.asarray(np.bincount(self.shift_jac_inv, weights=values, minlength=self.n_shift_jac),
+                          dtype=np.float64)
 
     def normals_of(self, x: FloatArray) -> FloatArray:
         """The plane normals at ``x``, (Q, 3)."""
@@ -342,12 +413,17 @@ class Round:
         """All rows: support rows, then ``1 - |w|^2``."""
         val, _, _ = self.evaluate(x, False, False)
         w = self.normals_of(x)
-        return np.concatenate([val, 1.0 - np.einsum("ij,ij->i", w, w)])
+        rows = [val, 1.0 - np.einsum("ij,ij->i", w, w)]
+        if self.min_volume > 0:
+            rows.append(np.array([self.objective(x)]))
+        return np.concatenate(rows)
 
     def jacobian(self, x: FloatArray) -> FloatArray:
         """Jacobian values in the order of :meth:`jacobianstructure`."""
         _, jv, _ = self.evaluate(x, True, False)
-        return np.concatenate([jv[self.jac_mask], (-2.0 * self.normals_of(x)).ravel()])
+        target = self.target_count / x[self.target_cols] if self.min_volume > 0 else np.zeros(0)
+        return np.concatenate([jv[self.jac_mask], (-2.0 * self.normals_of(x)).ravel(),
+                               self._shift_jacobian(x), target])
 
     def jacobianstructure(self) -> tuple[IntArray, IntArray]:
         """Rows and columns of the Jacobian's non-zeros."""
@@ -360,7 +436,7 @@ class Round:
         blocks = hv[:, self.hess_ij[:, 0], self.hess_ij[:, 1]] * lam[:, None]
         out = np.bincount(self.hess_inv_rows, weights=blocks[self.hess_valid],
                           minlength=self.hess_rows.shape[0])
-        lam_norm = np.repeat(lagrange[self.m_support:], 3)
+        lam_norm = np.repeat(lagrange[self.m_support:self.m_support + self.pairs.shape[0]], 3)
         out += np.bincount(self.hess_inv_norm, weights=-2.0 * lam_norm, minlength=out.shape[0])
         lengths = self.lengths(x)
         obj = np.zeros(self.obj_vars.shape[0])
@@ -368,7 +444,13 @@ class Round:
             var = self.box_var[k]
             if var >= 0:
                 obj[np.searchsorted(self.obj_vars, var)] += -1.0 / lengths[k] ** 2
-        out += np.bincount(self.hess_inv_obj, weights=obj_factor * obj, minlength=out.shape[0])
+        # the target row is the objective itself, log(l w h)
+        weight = obj_factor + (float(lagrange[-1]) if self.min_volume > 0 else 0.0)
+        out += np.bincount(self.hess_inv_obj, weights=weight * obj, minlength=out.shape[0])
+        if self.hess_inv_shift.size:
+            r, a = self.shift_jac_r, self.shift_jac_a
+            values = lam[self.shift_rows[r]] * self.shift_sign[r] * self.shift_k[r, a]
+            out += np.bincount(self.hess_inv_shift, weights=values, minlength=out.shape[0])
         return np.asarray(out, dtype=np.float64)
 
     def hessianstructure(self) -> tuple[IntArray, IntArray]:

@@ -61,6 +61,9 @@ class Options:
     max_turn: float = 0.5                # rad per round
     ordered: bool = True                 # try the ordered starts first
     rotate: bool = True                  # rotations are variables (the scene's ``rotations``)
+    periodic: tuple[bool, bool, bool] = (False, False, False)  # periodic axes of the cell
+    target_fraction: float | None = None  # stop shrinking at this solid fraction
+    draw: Callable[[np.random.Generator], FloatArray] | None = None  # orientations of random starts
 
 
 @dataclass
@@ -78,13 +81,16 @@ class OptimizeResult:
 
 
 def to_packing(bodies: Bodies, layout: Layout, phase: NDArray[np.int64], names: list[str],
-               extras: dict[str, Any] | None = None) -> Packing:
-    """A layout as a :class:`Packing` in the box ``[0, L]``."""
+               extras: dict[str, Any] | None = None,
+               periodic: NDArray[np.bool_] | tuple[bool, bool, bool] = (False, False, False)) -> Packing:
+    """A layout as a :class:`Packing` in the box ``[0, L]`` (centres wrapped into it on
+    ``periodic`` axes)."""
+    axes = np.asarray(periodic, dtype=bool)
     return Packing(
         box=np.array([np.zeros(3), layout.box]),
-        periodic=np.zeros(3, dtype=bool),
+        periodic=axes.copy(),
         kind=bodies.kind.copy(),
-        center=layout.centers.copy(),
+        center=_wrapped(layout.centers, layout.box, axes)[0],
         rotation=bodies.packing_rotation(layout.rotations),
         dims=bodies.dims.copy(),
         phase=np.asarray(phase, dtype=np.int64),
@@ -170,7 +176,64 @@ class _NLP:
         return time.perf_counter() < self.deadline and not self.stop.requested
 
 
-def _neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.int64]:
+def _wrapped(centers: FloatArray, box: FloatArray,
+             periodic: NDArray[np.bool_]) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Centres brought into ``[0, L)`` on periodic axes, and the whole cells ``m`` they moved
+    back by (``new = old - m L``)."""
+    m = np.where(periodic, np.floor(centers / box), 0.0)
+    new = centers - m * box
+    over = periodic & (new >= box)  # rounding at the upper face
+    new = np.where(over, new - box, new)
+    m = m + over
+    return np.where(periodic, np.maximum(new, 0.0), new), m.astype(np.int64)
+
+
+def _rewrap(layout: Layout, known: dict, periodic: NDArray[np.bool_]) -> tuple[Layout, dict]:
+    """Bring the centres back into the cell; carry the known planes with them.
+
+    A pair ``(i, j, k)`` separates body ``i`` from the image ``c_j + k L``; after
+    ``c -> c - m L`` it is ``(i, j, k + m_j - m_i)``, and its plane moves by ``-m_i L``.
+    """
+    if not periodic.any():
+        return layout, known
+    centers, m = _wrapped(layout.centers, layout.box, periodic)
+    if not m.any():
+        return layout, known
+    moved = {}
+    for (i, j, *k), (w, beta) in known.items():
+        shift = tuple(int(v) for v in np.asarray(k) + m[j] - m[i])
+        moved[(i, j, *shift)] = (w, beta - float(w @ (m[i] * layout.box)))
+    return Layout(centers, layout.rotations, layout.box), moved
+
+
+def _neighbours(layout: Layout, radius: FloatArray, delta: float,
+                periodic: NDArray[np.bool_] | None = None) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Pairs whose bounding spheres are less than ``delta`` apart, and the image shift of the
+    second body (``c_j + shift L``; zero without periodic axes)."""
+    if periodic is not None and periodic.any():
+        return _periodic_neighbours(layout, radius, delta, periodic)
+    pairs = _closed_neighbours(layout, radius, delta)
+    return pairs, np.zeros((pairs.shape[0], 3), dtype=np.int64)
+
+
+def _periodic_neighbours(layout: Layout, radius: FloatArray, delta: float,
+                         periodic: NDArray[np.bool_]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    from rvegen.neighbours import neighbour_pairs
+
+    c, box = layout.centers, layout.box
+    cutoff = 2.0 * float(radius.max()) + delta
+    first, second, separation = neighbour_pairs(c, np.array([np.zeros(3), box]), periodic, cutoff)
+    image = c[first] - separation  # the image of ``second`` beside ``first``
+    shift = np.where(periodic, np.rint((image - c[second]) / box), 0.0).astype(np.int64)
+    gap = np.linalg.norm(separation, axis=1) - radius[first] - radius[second]
+    keep = (gap < delta) & ~((first == second) & ~shift.any(axis=1))
+    pairs = np.stack([first[keep], second[keep]], axis=1).astype(np.int64)
+    shift = shift[keep]
+    order = np.lexsort((shift[:, 2], shift[:, 1], shift[:, 0], pairs[:, 1], pairs[:, 0]))
+    return pairs[order].reshape(-1, 2), shift[order].reshape(-1, 3)
+
+
+def _closed_neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.int64]:
     from scipy.spatial import cKDTree
 
     n = layout.centers.shape[0]
@@ -187,46 +250,127 @@ def _neighbours(layout: Layout, radius: FloatArray, delta: float) -> NDArray[np.
     return pairs[order]
 
 
-def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
-            known: dict[tuple[int, int], tuple[FloatArray, float]],
+def _key(pair: NDArray[np.int64], shift: NDArray[np.int64]) -> tuple[int, ...]:
+    return (int(pair[0]), int(pair[1]), *(int(v) for v in shift))
+
+
+def _pair_margins(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64], shifts: NDArray[np.int64],
+                  eps: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Margins, plane normals and offsets of pairs whose second body is at ``c_j + shift L``,
+    by ``kernel.pair_margins`` from the line of centres (the images as extra bodies)."""
+    n = bodies.n
+    c = layout.centers
+    centers = np.r_[c, c[pairs[:, 1]] + shifts * layout.box]
+    rotations = np.r_[layout.rotations, layout.rotations[pairs[:, 1]]]
+    start = np.r_[bodies.body_feat_start, bodies.body_feat_start[pairs[:, 1]]]
+    count = np.r_[bodies.body_feat_count, bodies.body_feat_count[pairs[:, 1]]]
+    second = n + np.arange(pairs.shape[0], dtype=np.int64)
+    d = centers[second] - c[pairs[:, 0]]
+    norm = np.linalg.norm(d, axis=1)
+    normals = np.where(norm[:, None] > 1e-12, d / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
+    offsets = np.empty(pairs.shape[0])
+    margin = kn.pair_margins(centers, rotations, bodies.feat_type, bodies.feat_params, bodies.feat_body,
+                             start, count, pairs[:, 0], second, normals, offsets, eps, 200)
+    return margin, normals, offsets
+
+
+def _planes(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64], shifts: NDArray[np.int64],
+            known: dict[tuple[int, ...], tuple[FloatArray, float]],
             eps: float) -> tuple[FloatArray, FloatArray]:
-    """Plane normals and offsets: kept for known pairs, found by margin ascent for new ones."""
+    """Plane normals and offsets: kept for known pairs, found by margin ascent for new ones
+    (a pair's second body at its image ``c_j + shift L``)."""
     q = pairs.shape[0]
     normals = np.empty((q, 3))
     offsets = np.empty(q)
     new = []
-    for p, (i, j) in enumerate(pairs):
-        hit = known.get((int(i), int(j)))
+    for p in range(q):
+        hit = known.get(_key(pairs[p], shifts[p]))
         if hit is not None:
             normals[p], offsets[p] = hit
         else:
             new.append(p)
     if new:
         idx = np.array(new, dtype=np.int64)
-        d = layout.centers[pairs[idx, 1]] - layout.centers[pairs[idx, 0]]
-        norm = np.linalg.norm(d, axis=1)
-        guess = np.where(norm[:, None] > 1e-12, d / np.maximum(norm, 1e-300)[:, None], [1.0, 0.0, 0.0])
-        off = np.empty(idx.size)
-        kn.pair_margins(layout.centers, layout.rotations, bodies.feat_type, bodies.feat_params,
-                       bodies.feat_body, bodies.body_feat_start, bodies.body_feat_count,
-                       pairs[idx, 0], pairs[idx, 1], guess, off, eps, 200)
-        normals[idx], offsets[idx] = guess, off
+        _, normals[idx], offsets[idx] = _pair_margins(bodies, layout, pairs[idx], shifts[idx], eps)
     return normals, offsets
+
+
+def _compress(bodies: Bodies, layout: Layout, opts: Options, delta: float, gap: float,
+              safety: float, eps: float, min_volume: float,
+              steps: int = 20) -> tuple[Layout, float]:
+    """Shrink the layout as a whole: centres and free edges scaled by the smallest factor
+    ``s`` that keeps every pair and wall clear; repeated while it gains.
+
+    A pair with margin ``m`` along a plane normal ``n`` (the smoothed supports of
+    ``kernel.pair_margins``, never less than the bodies' own) keeps a margin of at least
+    ``m - (1 - s) n.(F d)`` when its relative position ``d`` (through its periodic image)
+    becomes ``d - (1 - s) F d`` (``F`` the free axes), so ``s >= 1 - (m - gap) / n.(F d)``
+    holds it at the gap. Pairs outside the list are more than ``delta`` apart and
+    keep the gap for ``s >= (2 R + gap) / (2 R + delta + gap)``; a wall keeps each body's
+    reach plus the gap; a target fraction is not passed. The dilute phase of a random
+    start is thus crossed in a few cheap steps instead of many move-limited rounds. Returns
+    the layout and the volume factor.
+    """
+    periodic = np.asarray(opts.periodic, dtype=bool)
+    free = np.array([opts.base is None, opts.base is None, True])
+    g = gap + 2.0 * safety
+    r_max = float(bodies.radius.max())
+    far = (2.0 * r_max + g) / (2.0 * r_max + delta + gap)
+    start_volume = layout.volume
+    for _ in range(steps):
+        layout, _ = _rewrap(layout, {}, periodic)
+        pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
+        c, box = layout.centers, layout.box
+        s = far
+        if pairs.shape[0]:
+            margin, normals, _ = _pair_margins(bodies, layout, pairs, shifts, eps)
+            d = c[pairs[:, 1]] + shifts * box - c[pairs[:, 0]]
+            along = np.einsum("ij,ij->i", normals, d * free)
+            closing = along > 0  # a pair at the gap already that closes gives s > 1: no step
+            if np.any(closing):
+                s = max(s, float(np.max(1.0 - (margin[closing] - g) / along[closing])))
+        walls = free & ~periodic
+        if walls.any():
+            reach = kn.axis_extents(layout.rotations, bodies.feat_type, bodies.feat_params,
+                                    bodies.body_feat_start, bodies.body_feat_count, eps)
+            for a in np.flatnonzero(walls):
+                s = max(s, float(np.max((reach[:, a, 0] + g) / c[:, a])),
+                        float(np.max((reach[:, a, 1] + g) / (box[a] - c[:, a]))))
+        if min_volume:
+            s = max(s, (min_volume / layout.volume) ** (1.0 / int(free.sum())))
+        s = min(1.0, s + 1e-12)
+        if s > 1.0 - 1e-4:
+            break
+        scale = np.where(free, s, 1.0)
+        layout = Layout(c * scale, layout.rotations, box * scale)
+    return layout, layout.volume / start_volume
 
 
 def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float,
                  gap: float, safety: float, deadline: float,
                  eps: float, stop: _Stop) -> tuple[Layout, dict, dict]:
     """One IPOPT round: pairs closer than ``delta + gap`` get planes, and centres move
-    at most ``delta / (2 sqrt 3)`` per coordinate, so no other pair comes within the gap."""
+    at most ``delta / (2 sqrt 3)`` per coordinate, so no other pair comes within the gap.
+
+    In a periodic cell an edge's change moves the images too, by a multiple of the change
+    that depends on how many cells apart a pair's bodies are. Edges then move at most as far
+    as centres, and the result is checked: a pair outside the list whose bounding spheres
+    have come within the gap must have a separating margin of at least the gap
+    (``kernel.pair_margins``), or the round is rejected (and its move limit halved).
+    """
     import cyipopt
 
-    pairs = _neighbours(layout, bodies.radius, delta + gap)
-    normals, offsets = _planes(bodies, layout, pairs, known, eps)
-    move = delta / (2.0 * math.sqrt(3.0))
+    periodic = np.asarray(opts.periodic, dtype=bool)
+    layout, known = _rewrap(layout, known, periodic)
+    pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
+    normals, offsets = _planes(bodies, layout, pairs, shifts, known, eps)
     base = opts.base if opts.base is not None else (0.0, 0.0)
+    move = delta / (2.0 * math.sqrt(3.0))
+    box_move = min(move, 0.1 * float(layout.box.min())) if periodic.any() else math.inf
+    min_volume = target_volume(bodies, opts)
     rnd = Round(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,
-                pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0, eps)
+                pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0, eps,
+                periodic=periodic, shifts=shifts, box_move=box_move, min_volume=min_volume)
     lo, hi = rnd.bounds()
     cl, cu = rnd.constraint_bounds()
     nlp = _NLP(rnd, deadline, stop)
@@ -244,15 +388,46 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
     x, info = problem.solve(rnd.x0())
     g = np.asarray(info["g"])
     support_violation = float(np.max(g[:rnd.m_support], initial=-np.inf))
-    norm_violation = float(np.max(g[rnd.m_support:], initial=-np.inf))
     centers, rot, box, w, beta = rnd.unpack(x)
-    ok = (np.all(np.isfinite(x)) and support_violation <= 0.5 * safety and norm_violation <= 1e-9)
+    norm_violation = float(np.max(g[rnd.m_support:rnd.m_support + pairs.shape[0]], initial=-np.inf))
+    ok = bool(np.all(np.isfinite(x)) and support_violation <= 0.5 * safety and norm_violation <= 1e-9)
+    unlisted = 0
+    if ok and periodic.any():
+        unlisted = _unlisted_violations(bodies, Layout(centers, rot, box), pairs, shifts, gap, safety, eps,
+                                        periodic)
+        ok = unlisted == 0
     stats = {"status": int(info["status"]), "iterations": nlp.iterations, "pairs": int(pairs.shape[0]),
-             "feasible": bool(ok), "violation": support_violation}
+             "feasible": bool(ok), "violation": support_violation, "unlisted_violations": unlisted}
     if not ok:
         return layout, known, stats
-    planes = {(int(i), int(j)): (w[p], float(beta[p])) for p, (i, j) in enumerate(pairs)}
+    planes = {_key(pairs[p], shifts[p]): (w[p], float(beta[p])) for p in range(pairs.shape[0])}
     return Layout(centers, rot, box), planes, stats
+
+
+def _unlisted_violations(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
+                         shifts: NDArray[np.int64], gap: float, safety: float, eps: float,
+                         periodic: NDArray[np.bool_]) -> int:
+    """Pairs outside the round's list that came closer than the gap (through any image)."""
+    near, near_shift = _neighbours(layout, bodies.radius, gap + safety, periodic)
+    listed = {_key(pairs[p], shifts[p]) for p in range(pairs.shape[0])}
+    new = [p for p in range(near.shape[0]) if _key(near[p], near_shift[p]) not in listed]
+    if not new:
+        return 0
+    idx = np.array(new, dtype=np.int64)
+    margin, _, _ = _pair_margins(bodies, layout, near[idx], near_shift[idx], eps)
+    return int(np.sum(margin < gap + 0.5 * safety))
+
+
+#: the target row holds the volume this much (relative) above solid / target, so that
+#: IPOPT's constraint tolerance (1e-8) never lets the fraction exceed the target
+TARGET_MARGIN = 1e-7
+
+
+def target_volume(bodies: Bodies, opts: Options) -> float:
+    """The smallest cell volume a target fraction allows (0: no target)."""
+    if not opts.target_fraction:
+        return 0.0
+    return float(bodies.volume.sum()) / opts.target_fraction * (1.0 + TARGET_MARGIN)
 
 
 def compile_kernels() -> float:
@@ -300,9 +475,14 @@ def optimise(bodies: Bodies, opts: Options,
     gap = opts.gap
     result = OptimizeResult(None, "no start", -1, history if history is not None else [])
     ordered = list(extra_starts or [])
-    if opts.ordered:
+    min_volume = target_volume(bodies, opts)
+    periodic = np.asarray(opts.periodic, dtype=bool)
+    # lattices only where the scene asks for the smallest box: a target fraction keeps the
+    # randomness of its start, and drawn orientations are not a lattice's
+    if opts.ordered and not min_volume and opts.draw is None:
         ordered += ordered_starts(bodies, gap, opts.container, opts.base)
     total = max(opts.starts, 1)
+    reached = False
 
     def consider(layout: Layout, k: int, what: str) -> bool:
         ok, message = certify(layout)
@@ -320,7 +500,7 @@ def optimise(bodies: Bodies, opts: Options,
     with _Stop() as stop:
         try:
             for k in range(total):
-                if stop.requested:
+                if stop.requested or reached:
                     break
                 now = time.perf_counter()
                 remaining = opts.time_limit - (now - started)
@@ -332,7 +512,8 @@ def optimise(bodies: Bodies, opts: Options,
                     start: Start = ordered[k]
                 else:
                     start = random_start(bodies, gap, opts.container, opts.base, rng, name=f"random {k + 1}",
-                                         rotate=opts.rotate)
+                                         rotate=opts.rotate, periodic=periodic, draw=opts.draw,
+                                         min_volume=min_volume)
                 layout: Layout = start
                 if progress is not None:
                     progress(k, total, None if result.best is None else result.best.volume, start.name)
@@ -345,7 +526,12 @@ def optimise(bodies: Bodies, opts: Options,
                 known: dict = {}
                 step_delta = delta
                 eps = max(opts.smoothing_start, opts.smoothing)
+                layout, factor = _compress(bodies, layout, opts, delta, gap, safety, eps, min_volume)
+                info["compressed"] = factor
                 for _ in range(opts.max_rounds):
+                    if min_volume and layout.volume <= min_volume * (1.0 + 1e-6):
+                        info["target_reached"] = True
+                        break
                     if time.perf_counter() >= deadline:
                         info["cut_by_time_limit"] = True
                         break
@@ -370,10 +556,13 @@ def optimise(bodies: Bodies, opts: Options,
                         break
                 info["end_volume"] = layout.volume
                 info["certified"] = consider(layout, k, "result")
+                reached = bool(info.get("target_reached") and info["certified"])
                 info["seconds"] = time.perf_counter() - now
                 result.starts.append(info)
             else:
                 result.status = "done"
+            if reached:
+                result.status = "target reached"
         except KeyboardInterrupt:
             result.status = "interrupted"
         if stop.requested:
@@ -383,6 +572,8 @@ def optimise(bodies: Bodies, opts: Options,
         result.status = "time limit"  # the last start ran out of its share of the time
     if result.best is None and result.status == "done":
         result.status = "no certified layout"
+    elif min_volume and result.status == "done":
+        result.status = "target not reached"  # the densest certified packing found is kept
     result.seconds = time.perf_counter() - started
     result.compile_seconds = compiling
     return result

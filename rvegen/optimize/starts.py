@@ -18,6 +18,7 @@ without overlap into a large container, and each body gets a random rotation.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,27 +232,34 @@ def _place(bodies: Bodies, members: list[list[int]], plan: list, edges: FloatArr
 
 def random_rotations(count: int, rng: np.random.Generator) -> FloatArray:
     """Uniformly distributed rotation matrices (from normalised random quaternions)."""
-    q = rng.normal(size=(count, 4))
-    q /= np.linalg.norm(q, axis=1)[:, None]
-    w, x, y, z = q.T
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], axis=-1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], axis=-1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], axis=-1),
-    ], axis=1)
+    from rvegen.orientation import _uniform_rotations
+
+    return _uniform_rotations(count, rng)
+
+
+def _min_image(d: FloatArray, edges: FloatArray, periodic: NDArray[np.bool_]) -> FloatArray:
+    return np.where(periodic, d - edges * np.round(d / edges), d)
 
 
 def random_start(bodies: Bodies, gap: float, mode: str, base: tuple[float, float] | None,
                  rng: np.random.Generator, fraction: float = 0.2, name: str = "random",
-                 rotate: bool = True) -> Start:
+                 rotate: bool = True, periodic: NDArray[np.bool_] | None = None,
+                 draw: Callable[[np.random.Generator], FloatArray] | None = None,
+                 min_volume: float = 0.0) -> Start:
     """The paper's stage 1: bounding spheres spread at random in a large container.
 
     Spheres of the bounding radius plus half the gap are placed one by one,
-    largest first, at uniform random positions that miss the ones placed;
+    largest first, at uniform random positions that miss the ones placed
+    (through the periodic images on ``periodic`` axes, where a centre may be
+    anywhere in the cell and the body crosses the faces);
     the container starts at ``fraction`` of their volume and grows by 10 %
-    whenever 200 tries in a row fail. Rotations are uniform at random, or
-    (``rotate`` False) every body keeps the packing frame's orientation.
+    whenever 200 tries in a row fail. Rotations are ``draw(rng)`` (internal
+    rotations, the scene's orientation laws), else uniform at random, or
+    (``rotate`` False) every body keeps the packing frame's orientation. A
+    start smaller than ``min_volume`` (a target fraction) is scaled up to it:
+    moving centres apart about a point never makes convex bodies overlap.
     """
+    periodic = np.zeros(3, dtype=bool) if periodic is None else np.asarray(periodic, dtype=bool)
     radius = bodies.radius + 0.5 * gap + 1e-9 * float(bodies.radius.max())
     total = float(np.sum(4.0 / 3.0 * np.pi * radius**3))
     if base is not None:
@@ -266,8 +274,9 @@ def random_start(bodies: Bodies, gap: float, mode: str, base: tuple[float, float
     for _ in range(200):
         ok = True
         for count, b in enumerate(order):
-            lo, hi = reach[b], edges - reach[b]
-            if np.any(hi < lo):
+            lo = np.where(periodic, 0.0, reach[b])
+            hi = np.where(periodic, edges, edges - reach[b])
+            if np.any(hi < lo) or np.any(periodic & (edges < 2.0 * radius[b])):
                 ok = False
                 break
             for _ in range(200):
@@ -275,7 +284,7 @@ def random_start(bodies: Bodies, gap: float, mode: str, base: tuple[float, float
                 if count == 0:
                     break
                 prev = order[:count]
-                d = np.linalg.norm(placed[prev] - p, axis=1)
+                d = np.linalg.norm(_min_image(placed[prev] - p, edges, periodic), axis=1)
                 if np.all(d >= radius[prev] + radius[b]):
                     break
             else:
@@ -284,9 +293,18 @@ def random_start(bodies: Bodies, gap: float, mode: str, base: tuple[float, float
             placed[b] = p
         if ok:
             break
-        edges = edges * np.array([1.0, 1.0, 1.1]) if base is not None else edges * 1.1
-    if rotate:
+        grow = np.array([1.0, 1.0, 1.1]) if base is not None else np.full(3, 1.1)
+        edges = edges * grow
+    if draw is not None:
+        rotations = draw(rng)
+    elif rotate:
         rotations = random_rotations(bodies.n, rng)
     else:
         rotations = bodies.internal_rotation(np.broadcast_to(np.eye(3), (bodies.n, 3, 3)))
+    volume = float(np.prod(edges))
+    if min_volume > volume:
+        free = np.array([base is None, base is None, True])
+        factor = (min_volume / volume) ** (1.0 / int(free.sum()))
+        scale = np.where(free, factor, 1.0)
+        placed, edges = placed * scale, edges * scale
     return Start(placed, rotations, edges, name=name)

@@ -14,14 +14,26 @@ KINDS = np.array([ELLIPSOID, TRUNCATED_CONE, SPHERE, ELLIPSOID, TRUNCATED_CONE, 
 DIMS = np.array([[3, 2, 2], [1.2, 0.7, 2.5], [1, 1, 1], [2, 1.5, 1.0], [0.8, 0.8, 2.0], [1.0, 1e-6, 2.0]])
 
 
-def _round(mode: str, gap: float, seed: int = 0) -> tuple[Round, np.ndarray]:
+PERIODIC = {"walls": (False, False, False), "xyz": (True, True, True), "xy": (True, True, False)}
+
+
+def _round(mode: str, gap: float, seed: int = 0, periodic: str = "walls",
+           target: bool = False) -> tuple[Round, np.ndarray]:
     rng = np.random.default_rng(seed)
     bodies = Bodies.build(KINDS, DIMS, 1e-2)
     n = bodies.n
     pairs = np.array([[0, 1], [1, 2], [3, 4], [0, 4], [2, 3], [4, 5], [1, 5]])
+    axes = np.array(PERIODIC[periodic])
+    shifts = None
+    if axes.any():  # images: the same pair twice, and a body against its own image
+        pairs = np.r_[pairs, [[0, 1], [2, 2], [3, 5]]]
+        shifts = rng.integers(-2, 3, size=(len(pairs), 3)) * axes
+        shifts[:7:2] = 0
+        shifts[8] = [1, 0, 0]
     rnd = Round(bodies, mode, (12.0, 11.0), rng.uniform(0, 10, (n, 3)), random_rotations(n, rng),
                 np.array([12.0, 11.0, 10.0]), pairs, rng.normal(size=(len(pairs), 3)),
-                rng.normal(size=len(pairs)), gap, 1.0, 0.5)
+                rng.normal(size=len(pairs)), gap, 1.0, 0.5, periodic=axes, shifts=shifts,
+                box_move=0.5 if axes.any() else math.inf, min_volume=900.0 if target else 0.0)
     x = rnd.x0() + rng.normal(scale=0.3, size=rnd.nvar)
     x[:rnd.nbox] = np.abs(x[:rnd.nbox]) + 5.0
     return rnd, x
@@ -34,9 +46,17 @@ def _dense_jacobian(rnd: Round, x: np.ndarray) -> np.ndarray:
 
 
 @pytest.mark.parametrize("mode", ["cuboid", "cube", "base"])
-@pytest.mark.parametrize("gap", [0.0, 0.3])
-def test_jacobian_and_hessian_match_finite_differences(mode, gap):
-    rnd, x = _round(mode, gap)
+@pytest.mark.parametrize(("gap", "periodic", "target"), [
+    (0.0, "walls", False), (0.3, "walls", False), (0.3, "xyz", False), (0.0, "xy", True),
+    (0.3, "xyz", True)])
+def test_jacobian_and_hessian_match_finite_differences(mode, gap, periodic, target):
+    """Periodic images make the second body's rows bilinear in the plane normal and the
+    edges; a target fraction adds the row log(l w h) >= log(V): both checked here."""
+    rnd, x = _round(mode, gap, periodic=periodic, target=target)
+    if periodic != "walls":
+        assert rnd.shift_rows.size and rnd.m_support < rnd.m
+        assert not np.any((rnd.row_mode == kn.AXIS_ROW)
+                          & np.isin(rnd.row_dir, np.flatnonzero(PERIODIC[periodic])))
     h = 1e-6
     jac = _dense_jacobian(rnd, x)
     fd = np.empty_like(jac)
@@ -67,8 +87,9 @@ def test_jacobian_and_hessian_match_finite_differences(mode, gap):
     assert np.abs(hess - hfd).max() < 1e-5
 
 
-def test_jacobian_structure_has_no_duplicates():
-    rnd, _ = _round("cuboid", 0.0)
+@pytest.mark.parametrize("mode", ["cuboid", "cube"])
+def test_jacobian_structure_has_no_duplicates(mode):
+    rnd, _ = _round(mode, 0.0, periodic="xyz", target=True)
     rows, cols = rnd.jacobianstructure()
     assert len(set(zip(rows.tolist(), cols.tolist()))) == rows.size
     rows, cols = rnd.hessianstructure()

@@ -61,7 +61,13 @@ def test_optimize_scene_parses():
     ("packing.rounds", 0, "packing.rounds"),
     ("packing.rotations", "yes", "packing.rotations"),
     ("container.shape", "sphere", "container.shape"),
-    ("container.periodic", [True, False, False], "container.periodic"),
+    ("container.periodic", [True, False], "container.periodic"),
+    ("packing.target_fraction", 1.2, "packing.target_fraction"),
+    ("packing.target_fraction", 0.0, "packing.target_fraction"),
+    ("population.1.orientation", "sideways", "population.1.orientation"),
+    ("population.1.spread", 10.0, "population.1.spread"),
+    ("population.1.axis", [0.0, 0.0, 1.0], "population.1.axis"),
+    ("population.2.orientation", "aligned", "population.2.orientation"),
     ("container.size", [1.0, 5.0], "container.size"),
 ])
 def test_bad_optimize_entries_are_named(path, value, entry):
