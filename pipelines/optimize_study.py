@@ -278,7 +278,11 @@ takes seconds; at 400, two rounds use the whole 180 s, because MUMPS's
 factorisation of the KKT system fills in as the contact graph densifies. A
 cheaper linear solve is on the roadmap.
 """
-    (DOCS / "optimize_study.md").write_text(text)
+    page = DOCS / "optimize_study.md"
+    start = "<!-- composite_study:start -->"
+    if page.is_file() and start in page.read_text():  # pipelines/composite_study.py's section stays
+        text = text.rstrip("\n") + "\n\n" + start + page.read_text().split(start, 1)[1]
+    page.write_text(text)
 
 
 def main() -> None:

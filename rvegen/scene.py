@@ -404,6 +404,13 @@ def _check_optimize(container: Container, populations: tuple[Population, ...], p
             if min(container.size[:2]) <= need:
                 raise SceneError("container.size", f"a base wider than population {k}'s narrowest "
                                  f"extent plus twice the gap ({need:g})", list(container.size[:2]))
+            # a random start places bounding spheres, which must miss their own images
+            reach = 2 * pop.radius.largest + packing.gap
+            for axis in (0, 1):
+                if container.periodic[axis] and container.size[axis] <= reach:
+                    raise SceneError("container.size", f"periodic base edges longer than population "
+                                     f"{k}'s bounding diameter plus the gap ({reach:g})",
+                                     list(container.size[:2]))
 
 
 def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:

@@ -38,6 +38,8 @@ FloatArray = NDArray[np.float64]
 __all__ = ["Layout", "Options", "OptimizeResult", "optimise", "to_packing"]
 
 PRINT_LEVEL = 0  # IPOPT output, for debugging
+#: further IPOPT options for every round (for studies and debugging; empty in normal use)
+EXTRA_OPTIONS: dict[str, Any] = {}
 
 
 @dataclass(frozen=True)
@@ -379,8 +381,10 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
                        ("constr_viol_tol", 0.1 * safety), ("acceptable_tol", 1e-5),
                        ("max_iter", opts.max_iter), ("mu_strategy", "adaptive"),
                        ("bound_relax_factor", 0.0), ("honor_original_bounds", "yes"),
-                       ("bound_push", 1e-6), ("bound_frac", 1e-6),
+                       ("bound_push", 1e-6), ("bound_frac", 1e-6), ("mumps_pivot_order", 6),
                        ("max_wall_time", min(max(deadline - time.perf_counter(), 0.05), 1e9))):
+        problem.add_option(key, value)
+    for key, value in EXTRA_OPTIONS.items():
         problem.add_option(key, value)
     if opts.hessian == "lbfgs":
         problem.add_option("hessian_approximation", "limited-memory")
@@ -544,6 +548,8 @@ def optimise(bodies: Bodies, opts: Options,
                     info["iterations"] += stats["iterations"]
                     if not stats["feasible"] or new.volume > before * (1 + 1e-12):
                         info["rejected_rounds"] += 1
+                        if stats["unlisted_violations"]:
+                            info["rejected_for_unlisted_pairs"] = info.get("rejected_for_unlisted_pairs", 0) + 1
                         step_delta *= 0.5
                         continue
                     layout, known = new, planes

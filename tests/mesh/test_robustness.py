@@ -40,16 +40,14 @@ FIXED = {
     298: "optimised, no gap: spheroids 1.6e-7 apart, within OpenCASCADE's tolerance, "
          "fragmented into faces both claimed ('Found two overlapping facets')",
 }
-#: seed -> the category it covers (scenes that passed in 0.3 too, so no regression)
+#: seed -> the category it covers (scenes that passed in 0.3 too, so no regression). The
+#: whole study (pipelines/robustness.py, docs/robustness.md) covers every category at
+#: 300 scenes; these are its cheaper scenes, one per category the fixed ones leave out.
 COVER = {
-    0: "monosize bed, contacts none, h = r/3", 2: "monosize bed with gaps, order 2",
-    5: "monosize bed, h = r", 8: "bimodal 2:1 bed", 12: "mixture periodic in x and y",
-    14: "ellipsoids periodic in x and y", 17: "ellipsoids, 8 bodies", 18: "optimised, gap",
-    22: "monosize bed of 9 diameters with gaps", 150: "truncated cones, periodic xyz",
+    0: "monosize bed, contacts none, h = r/3", 5: "monosize bed, h = r",
+    12: "mixture periodic in x and y", 18: "optimised, gap", 150: "truncated cones, periodic xyz",
     151: "spheres, one tangent to a face", 152: "ellipsoids periodic xyz",
-    155: "spheres periodic xyz", 156: "mixture", 158: "optimised, gap", 159: "optimised, gap",
-    160: "lognormal bed with gaps", 161: "lognormal bed with gaps",
-    168: "monosize bed of 12 diameters",
+    155: "spheres periodic xyz", 156: "mixture", 160: "lognormal bed with gaps",
 }
 
 

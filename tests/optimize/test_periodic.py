@@ -267,3 +267,17 @@ rotations = false
     tensor = np.array(metrics["orientation_tensor"]["fibres"])
     assert tensor[2, 2] >= math.cos(math.radians(15.0)) ** 2 - 1e-9
     assert metrics["nearest_surface_distance"]["min"] >= 0.05 * (1 - 1e-6)
+
+
+def test_a_periodic_base_too_narrow_for_a_random_start_is_named():
+    from rvegen.errors import SceneError
+    from rvegen.scene import parse_scene
+
+    raw = {"container": {"size": [3.0, 8.0], "periodic": [True, True, False]},
+           "population": [{"shape": "ellipsoid", "semi_axes": [2.0, 1.0, 1.0], "count": 3}],
+           "packing": {"method": "optimize"}}
+    with pytest.raises(SceneError) as caught:
+        parse_scene(raw)
+    assert caught.value.entry == "container.size" and "bounding diameter" in str(caught.value)
+    raw["container"]["size"] = [4.5, 8.0]
+    assert parse_scene(raw).container.periodic == (True, True, False)
