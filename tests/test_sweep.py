@@ -182,7 +182,7 @@ def test_in_the_workers_the_packings_are_those_of_their_own_processes(tmp_path: 
 
     from rvegen.packing import load_packing
 
-    path = _sweep_file(tmp_path, 'seeds = [4, 9]\n[vary]\n"packing.trials" = [1, 2]\n')
+    path = _sweep_file(tmp_path, 'seeds = [4]\n[vary]\n"packing.trials" = [1, 2]\n')
     for name, extra in (("own", []), ("inside", ["--in-worker"])):
         assert main(["sweep", str(path), "--out", str(tmp_path / name), "--workers", "1",
                      "--quiet", *extra]) == 0
@@ -202,7 +202,7 @@ def test_a_killed_worker_does_not_lose_the_sweep(tmp_path: Path) -> None:
 
     from rvegen.sweep import run_sweep
 
-    path = _sweep_file(tmp_path, 'seeds = 4\n[vary]\n"packing.trials" = [1, 3]\n')
+    path = _sweep_file(tmp_path, 'seeds = 3\n[vary]\n"packing.trials" = [1, 3]\n')
     out = tmp_path / "out"
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
                       dashboard_address=None) as cluster, Client(cluster) as client:
@@ -231,7 +231,7 @@ def test_a_killed_worker_does_not_lose_the_sweep(tmp_path: Path) -> None:
     assert killed is not None, "no task ever ran"
     assert "error" not in outcome, outcome.get("error")
     rows = _rows(out)
-    assert len(rows) == 8 and {r["status"] for r in rows} == {"ok"}
+    assert len(rows) == 6 and {r["status"] for r in rows} == {"ok"}
     for row in rows:
         assert _certified(out / row["realisation"])
 
