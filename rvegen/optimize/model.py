@@ -467,3 +467,64 @@ class Round:
         w = self.normals_of(x).copy()
         beta = x[self.bvar] + (np.einsum("ij,ij->i", w, self.anchor) if w.shape[0] else 0.0)
         return centers, rot, self.lengths(x), w, beta
+
+
+@dataclass
+class ClearanceRound(Round):
+    """A round at a fixed cell that opens room: maximise a clearance ``t`` that every pair
+    keeps beyond the gap, moving only the ``free`` bodies (a window of the cell).
+
+    The variables are a :class:`Round`'s and ``t`` (last); the edges and the bodies not
+    free are fixed by their bounds (IPOPT takes them as parameters). Each plane row gains
+    ``t / 2``, so a pair's two rows keep it ``gap + t`` apart; containment rows are
+    unchanged. The objective is ``-t``, with ``0 <= t <= t_max``.
+    """
+
+    free: NDArray[np.bool_] | None = None
+    t_max: float = 0.0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        self.t_index = self.nvar
+        self.nvar += 1
+        self.t_rows = np.flatnonzero(self.row_mode == kn.PLANE_ROW)
+        self.jac_rows = np.concatenate([self.jac_rows, self.t_rows])
+        self.jac_cols = np.concatenate([self.jac_cols, np.full(self.t_rows.size, self.t_index)])
+
+    def x0(self) -> FloatArray:
+        x = super().x0()
+        x[self.t_index] = 0.0
+        return x
+
+    def bounds(self) -> tuple[FloatArray, FloatArray]:
+        lo, hi = super().bounds()
+        lo[self.t_index], hi[self.t_index] = 0.0, self.t_max
+        for k in range(3):
+            var = self.box_var[k]
+            if var >= 0:
+                lo[var] = hi[var] = self.box[k]
+        fixed = ~np.asarray(self.free, dtype=bool) if self.free is not None else np.zeros(self.bodies.n, bool)
+        c = (self.cvar[fixed][:, None] + np.arange(3)).ravel()
+        a = (self.avar[fixed][:, None] + np.arange(3)).ravel()
+        lo[c] = hi[c] = self.centers[fixed].ravel()
+        lo[a] = hi[a] = 0.0
+        return lo, hi
+
+    def objective(self, x: FloatArray) -> float:
+        return -float(x[self.t_index])
+
+    def gradient(self, x: FloatArray) -> FloatArray:
+        g = np.zeros(self.nvar)
+        g[self.t_index] = -1.0
+        return g
+
+    def constraints(self, x: FloatArray) -> FloatArray:
+        values = super().constraints(x)
+        values[self.t_rows] += 0.5 * x[self.t_index]
+        return values
+
+    def jacobian(self, x: FloatArray) -> FloatArray:
+        return np.concatenate([super().jacobian(x), np.full(self.t_rows.size, 0.5)])
+
+    def hessian(self, x: FloatArray, lagrange: FloatArray, obj_factor: float) -> FloatArray:
+        return super().hessian(x, lagrange, 0.0)  # the objective is linear; t enters linearly

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.optimize import kernel as kn
-from rvegen.optimize.model import Bodies, Round
+from rvegen.optimize.model import Bodies, ClearanceRound, Round
 from rvegen.optimize.starts import Layout, Start, ordered_starts, random_start
 from rvegen.packing import Packing
 
@@ -360,8 +360,6 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
     have come within the gap must have a separating margin of at least the gap
     (``kernel.pair_margins``), or the round is rejected (and its move limit halved).
     """
-    import cyipopt
-
     periodic = np.asarray(opts.periodic, dtype=bool)
     layout, known = _rewrap(layout, known, periodic)
     pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
@@ -373,6 +371,27 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
     rnd = Round(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,
                 pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0, eps,
                 periodic=periodic, shifts=shifts, box_move=box_move, min_volume=min_volume)
+    x, info, nlp = _ipopt(rnd, opts, safety, deadline, stop)
+    ok, support_violation = _feasible(rnd, x, info, safety)
+    centers, rot, box, w, beta = rnd.unpack(x)
+    unlisted = 0
+    if ok and periodic.any():
+        unlisted = _unlisted_violations(bodies, Layout(centers, rot, box), pairs, shifts, gap, safety, eps,
+                                        periodic)
+        ok = unlisted == 0
+    stats = {"status": int(info["status"]), "iterations": nlp.iterations, "pairs": int(pairs.shape[0]),
+             "feasible": bool(ok), "violation": support_violation, "unlisted_violations": unlisted}
+    if not ok:
+        return layout, known, stats
+    planes = {_key(pairs[p], shifts[p]): (w[p], float(beta[p])) for p in range(pairs.shape[0])}
+    return Layout(centers, rot, box), planes, stats
+
+
+def _ipopt(rnd: Round, opts: Options, safety: float, deadline: float,
+           stop: _Stop) -> tuple[FloatArray, dict, _NLP]:
+    """Solve one round with IPOPT from its start (the options in the module docstring)."""
+    import cyipopt
+
     lo, hi = rnd.bounds()
     cl, cu = rnd.constraint_bounds()
     nlp = _NLP(rnd, deadline, stop)
@@ -390,22 +409,94 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
         problem.add_option("hessian_approximation", "limited-memory")
         problem.add_option("limited_memory_initialization", "constant")
     x, info = problem.solve(rnd.x0())
+    return x, info, nlp
+
+
+def _feasible(rnd: Round, x: FloatArray, info: dict, safety: float) -> tuple[bool, float]:
+    """IPOPT's point holds every support row to half the safety margin and every plane normal
+    at unit length or more (a longer normal only makes its rows stricter)."""
     g = np.asarray(info["g"])
-    support_violation = float(np.max(g[:rnd.m_support], initial=-np.inf))
-    centers, rot, box, w, beta = rnd.unpack(x)
-    norm_violation = float(np.max(g[rnd.m_support:rnd.m_support + pairs.shape[0]], initial=-np.inf))
-    ok = bool(np.all(np.isfinite(x)) and support_violation <= 0.5 * safety and norm_violation <= 1e-9)
-    unlisted = 0
-    if ok and periodic.any():
-        unlisted = _unlisted_violations(bodies, Layout(centers, rot, box), pairs, shifts, gap, safety, eps,
-                                        periodic)
-        ok = unlisted == 0
-    stats = {"status": int(info["status"]), "iterations": nlp.iterations, "pairs": int(pairs.shape[0]),
-             "feasible": bool(ok), "violation": support_violation, "unlisted_violations": unlisted}
+    q = rnd.pairs.shape[0]
+    support = float(np.max(g[:rnd.m_support], initial=-np.inf))
+    norm = float(np.max(g[rnd.m_support:rnd.m_support + q], initial=-np.inf))
+    return bool(np.all(np.isfinite(x)) and support <= 0.5 * safety and norm <= 1e-9), support
+
+
+#: bodies per window of a clearance sweep: a round of this size factorises in milliseconds
+WINDOW_BODIES = 64
+
+
+def _windows(layout: Layout, cut: float) -> list[NDArray[np.bool_]]:
+    """The cell cut into a grid of windows at least ``cut`` wide and holding about
+    ``WINDOW_BODIES`` bodies each; each window's bodies."""
+    box = layout.box
+    per_axis = max(1, round((layout.centers.shape[0] / WINDOW_BODIES) ** (1.0 / 3.0)))
+    k = np.minimum(np.maximum(1, np.floor(box / cut)), per_axis).astype(np.int64)
+    cell = np.minimum(np.floor(np.mod(layout.centers, box) / (box / k)).astype(np.int64), k - 1)
+    key = (cell[:, 0] * k[1] + cell[:, 1]) * k[2] + cell[:, 2]
+    return [key == w for w in np.unique(key)]
+
+
+def _relax(bodies: Bodies, layout: Layout, free: NDArray[np.bool_], opts: Options, delta: float,
+           gap: float, safety: float, eps: float, deadline: float,
+           stop: _Stop) -> tuple[Layout, float | None]:
+    """A clearance round (``model.ClearanceRound``) of the ``free`` bodies at a fixed cell.
+
+    Only free bodies move, at most ``delta / (2 sqrt 3)`` per coordinate, and only pairs
+    within ``delta + gap`` with a free body get planes: as in :func:`_solve_round`, no other
+    pair can come within the gap, and with the cell fixed no image moves. Returns the new
+    layout and the clearance opened, or the layout and None when IPOPT's point is not
+    feasible.
+    """
+    periodic = np.asarray(opts.periodic, dtype=bool)
+    layout, _ = _rewrap(layout, {}, periodic)
+    pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
+    keep = free[pairs[:, 0]] | free[pairs[:, 1]]
+    pairs, shifts = pairs[keep].reshape(-1, 2), shifts[keep].reshape(-1, 3)
+    normals, offsets = _planes(bodies, layout, pairs, shifts, {}, eps)
+    base = opts.base if opts.base is not None else (0.0, 0.0)
+    move = delta / (2.0 * math.sqrt(3.0))
+    rnd = ClearanceRound(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,
+                         pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0,
+                         eps, periodic=periodic, shifts=shifts, free=free, t_max=move)
+    x, info, _ = _ipopt(rnd, opts, safety, deadline, stop)
+    ok, _ = _feasible(rnd, x, info, safety)
     if not ok:
-        return layout, known, stats
-    planes = {_key(pairs[p], shifts[p]): (w[p], float(beta[p])) for p in range(pairs.shape[0])}
-    return Layout(centers, rot, box), planes, stats
+        return layout, None
+    centers, rot, _, _, _ = rnd.unpack(x)
+    return Layout(centers, rot, layout.box), float(x[rnd.t_index])
+
+
+def _grow_room(bodies: Bodies, layout: Layout, opts: Options, delta: float, gap: float, safety: float,
+               eps: float, min_volume: float, deadline: float, stop: _Stop,
+               info: dict[str, Any]) -> Layout:
+    """Towards a target fraction: compress the layout as a whole, then open room window by
+    window (clearance rounds), and again, until the target, the deadline, or no gain.
+
+    A window's round involves only its bodies and their neighbours, so a sweep over the
+    cell costs about n times a window's round, where one round over the whole cell costs
+    a factorisation of a front as wide as the cell (docs/optimize.md).
+    """
+    cut = 2.0 * float(bodies.radius.max()) + delta + gap
+    scale = float(np.median(bodies.radius))
+    info.setdefault("sweeps", 0)
+    for _ in range(opts.max_rounds):
+        layout, factor = _compress(bodies, layout, opts, delta, gap, safety, eps, min_volume)
+        if layout.volume <= min_volume * (1.0 + 1e-6) or time.perf_counter() >= deadline or stop.requested:
+            break
+        opened = 0.0
+        windows = _windows(layout, cut)
+        for free in windows:
+            if time.perf_counter() >= deadline or stop.requested:
+                break
+            new, clearance = _relax(bodies, layout, free, opts, delta, gap, safety, eps, deadline, stop)
+            if clearance is not None:
+                layout, opened = new, max(opened, clearance)
+        info["sweeps"] += 1
+        info["windows"] = len(windows)
+        if opened < 1e-6 * scale and factor > 1.0 - 1e-4:
+            break  # neither the compression nor the windows gain: leave it to the rounds
+    return layout
 
 
 def _unlisted_violations(bodies: Bodies, layout: Layout, pairs: NDArray[np.int64],
@@ -532,6 +623,9 @@ def optimise(bodies: Bodies, opts: Options,
                 eps = max(opts.smoothing_start, opts.smoothing)
                 layout, factor = _compress(bodies, layout, opts, delta, gap, safety, eps, min_volume)
                 info["compressed"] = factor
+                if min_volume:
+                    layout = _grow_room(bodies, layout, opts, delta, gap, safety, opts.smoothing, min_volume,
+                                        deadline, stop, info)
                 for _ in range(opts.max_rounds):
                     if min_volume and layout.volume <= min_volume * (1.0 + 1e-6):
                         info["target_reached"] = True

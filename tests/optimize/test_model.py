@@ -153,3 +153,44 @@ def test_internal_frame_round_trip_and_symmetry_axes():
     assert bodies.free_angles[0].tolist() == [True, True, False]  # spheroid (3, 2, 2)
     assert bodies.free_angles[3].all()  # tri-axial
     assert bodies.free_angles[1].tolist() == [True, True, False]  # cone
+
+
+def test_a_clearance_round_matches_finite_differences_and_fixes_what_is_not_free():
+    from rvegen.optimize.model import ClearanceRound
+
+    base, _ = _round("cuboid", 0.3, periodic="xyz")
+    free = np.zeros(base.bodies.n, dtype=bool)
+    free[[0, 2, 5]] = True
+    rnd = ClearanceRound(base.bodies, "cuboid", (12.0, 11.0), base.centers, base.R0, base.box, base.pairs,
+                         base.normals, base.offsets, 0.3, 1.0, 0.5, periodic=base.periodic_axes,
+                         shifts=base.pair_shifts, free=free, t_max=0.4)
+    rng = np.random.default_rng(3)
+    x = rnd.x0() + rng.normal(scale=0.2, size=rnd.nvar)
+    x[:rnd.nbox] = rnd.box
+    h = 1e-6
+    jac = _dense_jacobian(rnd, x)
+    fd = np.empty_like(jac)
+    for k in range(rnd.nvar):
+        e = np.zeros(rnd.nvar)
+        e[k] = h
+        fd[:, k] = (rnd.constraints(x + e) - rnd.constraints(x - e)) / (2 * h)
+    assert np.abs(jac - fd).max() < 1e-6
+    assert np.allclose(fd[rnd.t_rows, rnd.t_index], 0.5)  # each side of a plane keeps t / 2
+    lam = rng.normal(size=rnd.m)
+    hess = np.zeros((rnd.nvar, rnd.nvar))
+    np.add.at(hess, rnd.hessianstructure(), rnd.hessian(x, lam, 0.7))
+    hess = np.tril(hess) + np.tril(hess, -1).T
+    hfd = np.empty_like(hess)
+    for k in range(rnd.nvar):
+        e = np.zeros(rnd.nvar)
+        e[k] = h
+        hfd[:, k] = (_dense_jacobian(rnd, x + e).T @ lam - _dense_jacobian(rnd, x - e).T @ lam) / (2 * h)
+    assert np.abs(hess - hfd).max() < 1e-5
+    assert rnd.objective(x) == -x[rnd.t_index] and rnd.gradient(x)[rnd.t_index] == -1.0
+    lo, hi = rnd.bounds()
+    assert np.all(lo[:rnd.nbox] == hi[:rnd.nbox])  # the cell is fixed
+    fixed = np.flatnonzero(~free)
+    for b in fixed:
+        assert np.all(lo[rnd.cvar[b]:rnd.cvar[b] + 3] == hi[rnd.cvar[b]:rnd.cvar[b] + 3])
+    assert np.all(hi[rnd.cvar[0]:rnd.cvar[0] + 3] > lo[rnd.cvar[0]:rnd.cvar[0] + 3])
+    assert (lo[rnd.t_index], hi[rnd.t_index]) == (0.0, 0.4)

@@ -281,3 +281,30 @@ def test_a_periodic_base_too_narrow_for_a_random_start_is_named():
     assert caught.value.entry == "container.size" and "bounding diameter" in str(caught.value)
     raw["container"]["size"] = [4.5, 8.0]
     assert parse_scene(raw).container.periodic == (True, True, False)
+
+
+def test_windows_split_the_cell_and_a_target_is_reached_through_them(monkeypatch):
+    """Clearance rounds window by window (a few bodies each here) open the room the
+    compression then takes; every body is in exactly one window."""
+    from rvegen.optimize import solver
+
+    monkeypatch.setattr(solver, "WINDOW_BODIES", 4)
+    count = 40
+    bodies, result, packing = _run([SPHERE] * count, [[1.0] * 3] * count, container="cube",
+                                   periodic=(True, True, True), gap=0.02, target_fraction=0.4, starts=1)
+    assert result.status == "target reached"
+    info = result.starts[0]
+    assert info["sweeps"] >= 1 and info["windows"] > 1
+    fraction = count * 4.0 / 3.0 * math.pi / float(np.prod(packing.size))
+    assert 0.4 * (1 - 1e-6) <= fraction <= 0.4
+    c = packing.center
+    nearest = math.inf
+    for shift in _shifts(packing):
+        d = np.linalg.norm(c[:, None] - c[None] - shift, axis=2)
+        if not shift.any():
+            np.fill_diagonal(d, np.inf)
+        nearest = min(nearest, float(d.min()))
+    assert nearest >= 2.0 + 0.02 * (1 - 1e-6)
+    layout = solver.Layout(c, packing.rotation, packing.size)
+    windows = solver._windows(layout, 2.0 * float(bodies.radius.max()) + 1.0)
+    assert len(windows) > 1 and np.all(np.sum(windows, axis=0) == 1)
