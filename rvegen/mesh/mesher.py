@@ -294,7 +294,9 @@ def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, 
     for volume, phase in phase_of_volume.items():
         cad[str(phase)] = cad.get(str(phase), 0.0) + model.cad_volume[volume]
     box_volume = float(np.prod(prepared.box[1] - prepared.box[0]))
-    fractions = {"cad": 1.0 - cad.get("0", 0.0) / box_volume}
+    # the inclusions' own CAD volumes: OpenCASCADE's volume of the matrix (a box less many
+    # curved holes) can be off by a percent, and 1 - matrix / box carried that into the fraction
+    fractions = {"cad": sum(v for k, v in cad.items() if k != "0") / box_volume}
     analytic = analytic_phase_volumes(prepared)
     if analytic is not None:
         fractions["after_effects"] = 1.0 - analytic["0"] / box_volume
