@@ -76,6 +76,7 @@ def solve(raw: dict) -> dict:
     distance = metrics["nearest_surface_distance"]
     return {"status": report["status"], "fraction": metrics["volume_fraction"], "seconds": seconds,
             "rounds": sum(s.get("rounds", 0) for s in report["starts"]),
+            "sweeps": sum(s.get("sweeps", 0) for s in report["starts"]),
             "starts_run": len(report["starts"]),
             "compressed": report["starts"][0].get("compressed") if report["starts"] else None,
             "nearest_mean": distance.get("mean"), "nearest_min": distance.get("min"),
@@ -95,21 +96,22 @@ def page(data: dict) -> str:
              "at a time around 20 bodies, gap 0.05, target fraction 0.3, random orientations, 3 starts",
              "within 120 s (a law other than random keeps its orientations: `rotations = false`).",
              "*Seconds* is the whole optimisation (the run stops at the first start that reaches",
-             "the target), *compressed* the volume factor of the first start's compression before",
-             "its first IPOPT round, *S_z* the order parameter `(3 a_zz − 1)/2` of the orientation",
+             "the target), *sweeps* the compression and window sweeps and *rounds* the ordinary",
+             "rounds after them, *compressed* the volume factor of the first start's first",
+             "compression, *S_z* the order parameter `(3 a_zz − 1)/2` of the orientation",
              "tensor (0 random, 1 aligned with z, −1/2 in the plane normal to z). Every packing is",
              "certified.",
              ""]
     for axis, rows in data["axes"].items():
         lines += [f"**{axis}**", "",
-                  "| value | status | fraction | seconds | rounds | starts | compressed "
+                  "| value | status | fraction | seconds | sweeps | rounds | starts | compressed "
                   "| nearest (mean / min) | S_z |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for row in rows:
             r = row["result"]
             comp = f"{r['compressed']:.2f}" if r["compressed"] is not None else "–"
             lines.append(f"| {row['label']} | {r['status']} | {r['fraction']:.4f} | {r['seconds']:.1f} | "
-                         f"{r['rounds']} | {r['starts_run']} | {comp} | "
+                         f"{r.get('sweeps', '–')} | {r['rounds']} | {r['starts_run']} | {comp} | "
                          f"{r['nearest_mean']:.3f} / {r['nearest_min']:.3f} | {r['order_z']:+.2f} |")
         lines.append("")
     where = ", ".join(f"{k} {v}" for k, v in data["machine"].items())
