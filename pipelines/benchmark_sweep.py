@@ -28,7 +28,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import DOCS, machine, save_json  # noqa: E402
+from common import DOCS, machine, save_json, write_section  # noqa: E402
 
 N = 8
 BED = """[container]
@@ -164,12 +164,7 @@ def main() -> None:
                      f"in-process loop ({args.repeats or repeats} repeats, interleaved).")
     save_json("benchmark_sweep", document)
     lines += ["", *notes, "", f"{os.cpu_count()} cores; medians."]
-    page = DOCS / "sweeps.md"
-    text = page.read_text()
-    start, end = "<!-- benchmark_sweep:start -->", "<!-- benchmark_sweep:end -->"
-    head, rest = text.split(start)
-    _, tail = rest.split(end)
-    page.write_text(head + start + "\n" + "\n".join(lines) + "\n" + end + tail)
+    write_section(DOCS / "sweeps.md", "benchmark_sweep", "\n".join(lines))
     print("\n".join(lines))
 
 

@@ -78,3 +78,31 @@ def save_json(name: str, data: Any) -> Path:
     path = DATA / f"{name}.json"
     path.write_text(json.dumps(data, indent=1) + "\n")
     return path
+
+
+def _markers(name: str) -> tuple[str, str]:
+    return f"<!-- {name}:start -->", f"<!-- {name}:end -->"
+
+
+def write_section(page: Path, name: str, body: str) -> None:
+    """Put ``body`` between the page's ``<!-- NAME:start -->`` and ``<!-- NAME:end -->``
+    markers (appended at the end, markers and all, when the page has none)."""
+    start, end = _markers(name)
+    text = page.read_text()
+    block = start + "\n" + body + "\n" + end
+    if start in text:
+        head, rest = text.split(start, 1)
+        text = head + block + rest.split(end, 1)[1]
+    else:
+        text = text.rstrip("\n") + "\n\n" + block + "\n"
+    page.write_text(text)
+
+
+def kept_section(page: Path, name: str) -> str:
+    """The page's NAME section, markers included ("" when it has none): for a study that
+    rewrites a whole page that another study writes a section of."""
+    start, end = _markers(name)
+    text = page.read_text() if page.is_file() else ""
+    if start not in text:
+        return ""
+    return start + text.split(start, 1)[1].split(end, 1)[0] + end

@@ -24,7 +24,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import DOCS, load_json, machine, save_json  # noqa: E402
+from common import DOCS, load_json, machine, save_json, write_section  # noqa: E402
 
 BASE = {
     "container": {"shape": "cube", "periodic": [True, True, True]},
@@ -120,16 +120,7 @@ def page(data: dict) -> str:
 
 
 def write(data: dict) -> None:
-    target = DOCS / "optimize_study.md"
-    text = target.read_text()
-    start, end = "<!-- composite_study:start -->", "<!-- composite_study:end -->"
-    block = start + "\n" + page(data) + "\n" + end
-    if start in text:
-        head, rest = text.split(start)
-        text = head + block + rest.split(end, 1)[1]
-    else:
-        text = text.rstrip("\n") + "\n\n" + block + "\n"
-    target.write_text(text)
+    write_section(DOCS / "optimize_study.md", "composite_study", page(data))
 
 
 def main() -> None:

@@ -27,7 +27,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import DOCS, FIGURES, ROOT, load_json, machine, save_json  # noqa: E402
+from common import DOCS, FIGURES, ROOT, kept_section, load_json, machine, save_json  # noqa: E402
 
 PAPER = {"1a": ("cones_1a.toml", 289.95579091634, 962.43, "10 starts"),
          "1b": ("cones_1b.toml", 386.87329797418, 1187.06, "10 starts"),
@@ -279,10 +279,8 @@ factorisation of the KKT system fills in as the contact graph densifies. A
 cheaper linear solve is on the roadmap.
 """
     page = DOCS / "optimize_study.md"
-    start = "<!-- composite_study:start -->"
-    if page.is_file() and start in page.read_text():  # pipelines/composite_study.py's section stays
-        text = text.rstrip("\n") + "\n\n" + start + page.read_text().split(start, 1)[1]
-    page.write_text(text)
+    composite = kept_section(page, "composite_study")  # pipelines/composite_study.py's section stays
+    page.write_text(text.rstrip("\n") + "\n\n" + composite + "\n" if composite else text)
 
 
 def main() -> None:
