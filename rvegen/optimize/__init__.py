@@ -60,7 +60,7 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
         dims += [size] * int(pop.count)
         phase += [k] * int(pop.count)
     periodic = (bool(container.periodic[0]), bool(container.periodic[1]), bool(container.periodic[2]))
-    laws = [getattr(pop, "orientation", None) for pop in populations]
+    laws = [pop.orientation for pop in populations]
     smoothing_start = max(0.1, spec.smoothing)
     bodies = Bodies.build(np.array(kind), np.array(dims, dtype=np.float64), smoothing_start)
     names = [p.name for p in populations]
@@ -71,7 +71,7 @@ def optimize_packing(container: Any, populations: Any, spec: Any,
                    tol=spec.tolerance, hessian=spec.hessian, smoothing=spec.smoothing,
                    smoothing_start=smoothing_start, rotate=spec.rotations,
                    max_rounds=spec.rounds, periodic=periodic,
-                   target_fraction=getattr(spec, "target_fraction", None),
+                   target_fraction=spec.target_fraction,
                    draw=_drawer(bodies, populations, laws, spec.rotations) if any(laws) else None)
 
     def packing_of(layout: Layout, history: list[dict[str, Any]] | None = None) -> Packing:

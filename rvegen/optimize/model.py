@@ -269,10 +269,10 @@ class Round:
         var = self.box_var[sa]
         live = var >= 0
         sr, sa, var = sr[live], sa[live], var[live]
-        skeys, self.shift_jac_inv = np.unique(sr * max(self.nbox, 1) + var, return_inverse=True)
+        skeys, self.shift_jac_inv = np.unique(sr * self.nbox + var, return_inverse=True)
         self.shift_jac_r, self.shift_jac_a = sr, sa
-        shift_rows = self.shift_rows[skeys // max(self.nbox, 1)]
-        shift_cols = skeys % max(self.nbox, 1)
+        shift_rows = self.shift_rows[skeys // self.nbox]
+        shift_cols = skeys % self.nbox
         self.n_shift_jac = skeys.shape[0]
         target_cols = np.unique(self.box_var[self.box_var >= 0]) if self.min_volume > 0 else np.zeros(0, int)
         self.target_cols = target_cols
@@ -326,7 +326,7 @@ class Round:
         lo = np.full(self.nvar, -INF)
         hi = np.full(self.nvar, INF)
         lo[:self.nbox] = 1e-9
-        if math.isfinite(self.box_move) and self.box_move < INF:
+        if self.box_move < INF:
             for k in range(3):
                 var = self.box_var[k]
                 if var >= 0:

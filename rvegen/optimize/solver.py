@@ -348,6 +348,21 @@ def _compress(bodies: Bodies, layout: Layout, opts: Options, delta: float, gap: 
     return layout, layout.volume / start_volume
 
 
+def _round_inputs(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float, gap: float,
+                  eps: float, free: NDArray[np.bool_] | None = None) -> tuple[Layout, dict, Any, Any, Any, Any]:
+    """A round's layout (centres back in the cell, known planes with them), its pairs within
+    ``delta + gap`` (only those with a ``free`` body, when given), their image shifts and
+    their planes."""
+    periodic = np.asarray(opts.periodic, dtype=bool)
+    layout, known = _rewrap(layout, known, periodic)
+    pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
+    if free is not None:
+        keep = free[pairs[:, 0]] | free[pairs[:, 1]]
+        pairs, shifts = pairs[keep].reshape(-1, 2), shifts[keep].reshape(-1, 3)
+    normals, offsets = _planes(bodies, layout, pairs, shifts, known, eps)
+    return layout, known, pairs, shifts, normals, offsets
+
+
 def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, delta: float,
                  gap: float, safety: float, deadline: float,
                  eps: float, stop: _Stop) -> tuple[Layout, dict, dict]:
@@ -361,9 +376,7 @@ def _solve_round(bodies: Bodies, layout: Layout, known: dict, opts: Options, del
     (``kernel.pair_margins``), or the round is rejected (and its move limit halved).
     """
     periodic = np.asarray(opts.periodic, dtype=bool)
-    layout, known = _rewrap(layout, known, periodic)
-    pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
-    normals, offsets = _planes(bodies, layout, pairs, shifts, known, eps)
+    layout, known, pairs, shifts, normals, offsets = _round_inputs(bodies, layout, known, opts, delta, gap, eps)
     base = opts.base if opts.base is not None else (0.0, 0.0)
     move = delta / (2.0 * math.sqrt(3.0))
     box_move = min(move, 0.1 * float(layout.box.min())) if periodic.any() else math.inf
@@ -449,11 +462,7 @@ def _relax(bodies: Bodies, layout: Layout, free: NDArray[np.bool_], opts: Option
     feasible.
     """
     periodic = np.asarray(opts.periodic, dtype=bool)
-    layout, _ = _rewrap(layout, {}, periodic)
-    pairs, shifts = _neighbours(layout, bodies.radius, delta + gap, periodic)
-    keep = free[pairs[:, 0]] | free[pairs[:, 1]]
-    pairs, shifts = pairs[keep].reshape(-1, 2), shifts[keep].reshape(-1, 3)
-    normals, offsets = _planes(bodies, layout, pairs, shifts, {}, eps)
+    layout, _, pairs, shifts, normals, offsets = _round_inputs(bodies, layout, {}, opts, delta, gap, eps, free)
     base = opts.base if opts.base is not None else (0.0, 0.0)
     move = delta / (2.0 * math.sqrt(3.0))
     rnd = ClearanceRound(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,

@@ -41,15 +41,23 @@ def _shifts(packing: Packing, reach: int = 1):
     return [np.array(k) * packing.size for k in itertools.product(*axes)]
 
 
-def test_spheres_in_a_periodic_cube_meet_their_images():
-    _, result, packing = _run([SPHERE] * 8, [[1.0] * 3] * 8, container="cube", periodic=(True, True, True))
-    c, size = packing.center, packing.size
+def _nearest_centre_distance(packing: Packing) -> float:
+    """The smallest centre distance over every pair and every image (a body and its own
+    images too), by brute force."""
+    c = packing.center
     nearest = math.inf
     for shift in _shifts(packing):
         d = np.linalg.norm(c[:, None] - c[None] - shift, axis=2)
         if not shift.any():
             np.fill_diagonal(d, np.inf)
         nearest = min(nearest, float(d.min()))
+    return nearest
+
+
+def test_spheres_in_a_periodic_cube_meet_their_images():
+    _, result, packing = _run([SPHERE] * 8, [[1.0] * 3] * 8, container="cube", periodic=(True, True, True))
+    c, size = packing.center, packing.size
+    nearest = _nearest_centre_distance(packing)
     assert nearest >= 2.0 * (1 - 1e-6)
     assert np.all((c >= 0) & (c < size))
     assert np.any((c < 1.0) | (c > size - 1.0)), "no sphere crosses a face: the cell is not periodic"
@@ -298,12 +306,7 @@ def test_windows_split_the_cell_and_a_target_is_reached_through_them(monkeypatch
     fraction = count * 4.0 / 3.0 * math.pi / float(np.prod(packing.size))
     assert 0.4 * (1 - 1e-6) <= fraction <= 0.4
     c = packing.center
-    nearest = math.inf
-    for shift in _shifts(packing):
-        d = np.linalg.norm(c[:, None] - c[None] - shift, axis=2)
-        if not shift.any():
-            np.fill_diagonal(d, np.inf)
-        nearest = min(nearest, float(d.min()))
+    nearest = _nearest_centre_distance(packing)
     assert nearest >= 2.0 + 0.02 * (1 - 1e-6)
     layout = solver.Layout(c, packing.rotation, packing.size)
     windows = solver._windows(layout, 2.0 * float(bodies.radius.max()) + 1.0)
