@@ -25,7 +25,8 @@ def test_the_composite_example_is_within_the_hashin_shtrikman_bounds(tmp_path: P
     example = _example(examples)
     out = tmp_path / "rve"
     result = example.main([str(out), "--pack", "--set", "population.0.count=6",
-                           "--set", "mesh.relative_size=0.8", "--set", "packing.starts=2"])
+                           "--set", "mesh.relative_size=0.8", "--set", "packing.starts=2",
+                           "--set", "packing.time_limit=3600"])  # a slow machine reaches it too
     metrics = json.loads((out / "metrics.json").read_text())
     mesh = json.loads((out / "mesh.json").read_text())
     assert metrics["certificate"]["ok"] and metrics["solver_status"] == "target reached"

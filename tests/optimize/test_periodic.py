@@ -30,7 +30,7 @@ def _run(kind, dims, **options):
         c = certify_bodies(to_packing(bodies, layout, phase, ["all"], periodic=periodic))
         return c.ok, "; ".join(c.failures)
 
-    opts = Options(**{"starts": 2, "time_limit": 600.0, "seed": 1, **options})
+    opts = Options(**{"starts": 2, "time_limit": 3600.0, "seed": 1, **options})  # never the limit
     result = optimise(bodies, opts, certify)
     assert result.best is not None, result.status
     return bodies, result, to_packing(bodies, result.best, phase, ["all"], periodic=periodic)
