@@ -4,8 +4,8 @@ The metrics follow Zhou, Zhang & Chen (2009), *J. Manuf. Sci. Eng.* 131,
 031004: packing density, the coordination number of each sphere and its
 distribution, and the pair distribution function ``g(r) = dN / (N_t r dr)``
 (their Eq. 12). The usual normalised partial ``g_ab(r)`` is provided as well.
-Neighbours are found with :class:`scipy.spatial.cKDTree`; distances on
-periodic axes are minimum-image distances.
+Neighbours are found with the cell list of :mod:`rvegen.neighbours`; distances
+on periodic axes are minimum-image distances.
 """
 
 from __future__ import annotations
@@ -15,10 +15,9 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
 from rvegen.errors import InputError
-from rvegen.neighbours import neighbour_pairs, search_space
+from rvegen.neighbours import neighbour_pairs, pair_histogram
 from rvegen.packing import Packing
 
 __all__ = [
@@ -29,7 +28,6 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-_CHUNK = 8192  # source centres per pair-distance query
 
 
 def _require_spheres(packing: Packing, what: str) -> None:
@@ -124,9 +122,9 @@ def contacts(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     if tolerance < 0:
         raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
     radius = packing.radius
-    cutoff = 2.0 * float(radius.max(initial=0.0)) * (1.0 + tolerance)
+    slack = float(radius.max(initial=0.0)) * tolerance  # at least each pair's own tolerance
     first, second, separation = neighbour_pairs(
-        packing.center, packing.box, packing.periodic, cutoff)
+        packing.center, packing.box, packing.periodic, slack, radius=radius)
     gap = np.linalg.norm(separation, axis=1) - (radius[first] + radius[second])
     touching = gap <= tolerance * np.minimum(radius[first], radius[second])
     first, second = first[touching], second[touching]
@@ -172,26 +170,16 @@ def _shell_counts(
 ) -> tuple[FloatArray, IntArray]:
     """Ordered pair counts ``[is_reference(i), phase(i), phase(j), bin]``, and the phases.
 
-    Sources are taken in chunks against a tree of all centres (one per
-    periodic image when the range needs images), so memory stays bounded.
+    Counted by the cell list of :func:`rvegen.neighbours.pair_histogram`, so no
+    pair is ever stored: linear in the number of centres at a fixed density.
     """
     phases, phase_index = np.unique(packing.phase, return_inverse=True)
-    n_phases, n_bins, dr = phases.size, edges.size - 1, edges[1] - edges[0]
-    coords, boxsize, shifts = search_space(
-        packing.center, packing.box, packing.periodic, float(edges[-1]))
-    targets = [(s, cKDTree(coords + np.array(s) * packing.size, boxsize=boxsize)) for s in shifts]
-    source_key = (reference.astype(np.int64) * n_phases + phase_index) * n_phases
-    counts = np.zeros(2 * n_phases * n_phases * n_bins)
-    for start in range(0, packing.n, _CHUNK):
-        chunk = cKDTree(coords[start:start + _CHUNK], boxsize=boxsize)
-        for shift, tree in targets:
-            hits = chunk.sparse_distance_matrix(tree, float(edges[-1]), output_type="ndarray")
-            source, target = hits["i"] + start, hits["j"]
-            bins = np.floor(hits["v"] / dr).astype(np.int64)
-            keep = (bins < n_bins) & ((source != target) | (shift != (0, 0, 0)))
-            key = (source_key[source] + phase_index[target]) * n_bins + bins
-            counts += np.bincount(key[keep], minlength=counts.size)
-    return counts.reshape(2, n_phases, n_phases, n_bins), phases
+    n_phases, n_bins, dr = phases.size, edges.size - 1, float(edges[1] - edges[0])
+    key = reference.astype(np.int64) * n_phases + phase_index.reshape(-1)
+    counts = pair_histogram(packing.center, packing.box, packing.periodic, key, 2 * n_phases,
+                            n_bins * dr, dr)
+    counts = counts.reshape(2, n_phases, 2, n_phases, n_bins).sum(axis=2)
+    return counts.astype(np.float64), phases
 
 
 def _pair_distributions(

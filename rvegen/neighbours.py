@@ -1,26 +1,39 @@
-"""Pairs of particle centres within a distance, through periodic images.
+"""Pairs of particle centres within a distance, through periodic images: a cell list.
 
-Shared by the metrics (:mod:`rvegen.analysis`) and the certificate
-(:mod:`rvegen.verify`); built on :class:`scipy.spatial.cKDTree`.
+Shared by the metrics (:mod:`rvegen.analysis`), the certificate
+(:mod:`rvegen.verify`) and the mesher. The centres are sorted into cubic-ish
+cells at least as wide as the search distance (or a fraction of it, see
+:func:`cell_list`), and each cell is compared with the cells around it; every
+pair is found once, from the cell that comes first. The work is linear in the
+number of centres at a fixed density, and the passes run in parallel over
+cells (numba ``prange``) with results that do not depend on the thread count.
+This is independent of the deposition kernel's own grid
+(:mod:`rvegen.sequential.grid`), so the certificate built on it checks that
+kernel rather than repeating it.
 """
 
 from __future__ import annotations
 
-import itertools
 import math
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial import cKDTree
 
-__all__ = ["neighbour_pairs", "search_space"]
+__all__ = ["neighbour_pairs", "cell_list", "pair_histogram"]
+
+#: cells per search distance: the pair search (short reach, few centres per cell)
+#: and the histogram (a reach of many diameters) have their own optimum
+PAIR_SPLIT = 1.0
+HISTOGRAM_SPLIT = 2.0
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
 def neighbour_pairs(
-    center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], cutoff: float
+    center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], cutoff: float,
+    radius: FloatArray | None = None,
 ) -> tuple[IntArray, IntArray, FloatArray]:
     """Every pair of centres at most ``cutoff`` apart, through periodic images.
 
@@ -33,7 +46,12 @@ def neighbour_pairs(
     periodic
         ``(3,)`` periodic axes.
     cutoff
-        Largest centre distance reported.
+        Largest centre distance reported; with ``radius``, the largest surface
+        gap ``|c_i - c_j| - r_i - r_j`` reported instead.
+    radius
+        Optional ``(N,)`` radii: pairs are then kept by their gap, which
+        spares a polydisperse packing the pairs of small spheres within the
+        reach of two large ones.
 
     Returns
     -------
@@ -44,54 +62,256 @@ def neighbour_pairs(
 
     Notes
     -----
-    When ``2 cutoff`` does not exceed any periodic edge, a pair can meet
-    through its minimum image only, and one periodic ``cKDTree`` finds it.
-    Otherwise each periodic image of the cell is searched in turn, so a pair
-    appears once per image within reach and a sphere can meet its own image
-    (``first == second``).
+    Each periodic image within reach is a pair of its own: when ``2 cutoff``
+    does not exceed any periodic edge only the minimum image can be, and
+    otherwise a pair appears once per image within reach and a centre can
+    meet its own image (``first == second``). Pairs are listed cell by cell,
+    the same order for the same input.
     """
+    center = np.ascontiguousarray(np.asarray(center, dtype=np.float64).reshape(-1, 3))
     box, periodic = np.asarray(box, dtype=np.float64), np.asarray(periodic, dtype=bool)
-    size = box[1] - box[0]
-    coords, boxsize, shifts = search_space(center, box, periodic, cutoff)
-    tree = cKDTree(coords, boxsize=boxsize)
-    found = []
-    for shift in (s for s in shifts if s >= (0, 0, 0)):  # -shift is the same contact from j
-        offset = np.array(shift) * size
-        if shift == (0, 0, 0):
-            pairs = tree.query_pairs(cutoff, output_type="ndarray")
-            first, second = pairs[:, 0], pairs[:, 1]
-        else:
-            hits = tree.sparse_distance_matrix(cKDTree(coords + offset), cutoff,
-                                               output_type="ndarray")
-            first, second = hits["i"], hits["j"]
-        separation = coords[first] - coords[second] - offset
-        if boxsize is not None:  # minimum image
-            edge = np.where(periodic, size, 1.0)
-            separation -= np.where(periodic, edge * np.round(separation / edge), 0.0)
-        found.append((first.astype(np.int64), second.astype(np.int64), separation))
-    first, second, separation = (np.concatenate(part) for part in zip(*found, strict=True))
-    swap = first > second
-    first[swap], second[swap] = second[swap], first[swap]
-    separation[swap] *= -1.0
+    n = center.shape[0]
+    if radius is None:
+        grow = np.zeros(n)
+        reach = float(cutoff)
+    else:
+        grow = np.ascontiguousarray(radius, dtype=np.float64)
+        reach = float(cutoff) + 2.0 * float(grow.max(initial=0.0))
+    if n == 0 or not reach >= 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 3))
+    cells = cell_list(center, box, periodic, reach, PAIR_SPLIT)
+    grow = np.ascontiguousarray(grow[cells[1]])
+    capacity = _run_capacity(reach, cells[3], cells[4], cells[6])
+    counts = _count_pairs(*cells, grow, float(cutoff), reach, capacity,  # type: ignore[call-arg]
+                          _chunks(n))
+    start = np.zeros(counts.size + 1, dtype=np.int64)
+    np.cumsum(counts, out=start[1:])
+    first = np.empty(start[-1], dtype=np.int64)
+    second = np.empty(start[-1], dtype=np.int64)
+    separation = np.empty((start[-1], 3))
+    _fill_pairs(*cells, grow, float(cutoff), reach, capacity, _chunks(n),  # type: ignore[call-arg]
+                start, first, second, separation)
     return first, second, separation
 
 
-def search_space(
-    center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], cutoff: float
-) -> tuple[FloatArray, FloatArray | None, list[tuple[int, ...]]]:
-    """Cell coordinates, a periodic tree's ``boxsize`` (None: search images), image shifts.
+def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], reach: float,
+              split: float = 1.0):
+    """Centres sorted into cells, for searches up to ``reach``.
 
-    Coordinates start at ``box[0]``, wrapped into ``[0, L)`` on periodic axes
-    and shifted to be non-negative on the others, which get a ``boxsize``
-    wide enough that nothing wraps.
+    Returns ``(coords, order, cell_start, shape, width, size, periodic)``:
+    coordinates from ``box[0]`` (wrapped into ``[0, L)`` on periodic axes) in
+    cell order (x, then y, then z: the cells of a column along z are
+    consecutive), which centre each row is, where each cell's rows start, the
+    number of cells and their width per axis, the box size and the periodic
+    axes. Cells are about ``reach / split`` wide, but never fewer than about
+    one centre per cell on average (a periodic axis holds a whole number of
+    them), so a tiny reach in a large box costs no memory.
     """
     size = box[1] - box[0]
     coords = np.asarray(center, dtype=np.float64).reshape(-1, 3) - box[0]
     wrapped = np.mod(coords, np.where(periodic, size, 1.0))
     coords = np.where(periodic, np.where(wrapped >= size, 0.0, wrapped), coords)
     coords -= np.where(periodic, 0.0, coords.min(axis=0, initial=0.0))
-    if np.all(2.0 * cutoff <= size[periodic]):
-        extent = coords.max(axis=0, initial=0.0)
-        return coords, np.where(periodic, size, 3.0 * (extent + cutoff) + 1.0), [(0, 0, 0)]
-    reach = [int(math.ceil(cutoff / size[a])) if periodic[a] else 0 for a in range(3)]
-    return coords, None, list(itertools.product(*(range(-m, m + 1) for m in reach)))
+    extent = np.where(periodic, size, coords.max(axis=0, initial=0.0))
+    n = max(coords.shape[0], 1)
+    wanted = max(reach / max(split, 1e-300), 1e-300)
+    wanted = max(wanted, float(np.prod(np.maximum(extent, 1e-300)) / n) ** (1.0 / 3.0))
+    shape = np.clip(np.floor(extent / wanted), 1, 1 << 20).astype(np.int64)
+    width = np.where(periodic, np.maximum(extent, 1e-300) / shape, wanted)
+    shape = np.where(periodic, shape, np.floor(extent / width).astype(np.int64) + 1)
+    index = np.minimum((coords / width).astype(np.int64), shape - 1)
+    flat = (index[:, 0] * shape[1] + index[:, 1]) * shape[2] + index[:, 2]
+    order = np.argsort(flat, kind="stable").astype(np.int64)
+    cell_start = np.searchsorted(flat[order], np.arange(int(np.prod(shape)) + 1)).astype(np.int64)
+    return (np.ascontiguousarray(coords[order]), order, cell_start, shape.astype(np.int64),
+            width.astype(np.float64), np.asarray(size, dtype=np.float64),
+            np.asarray(periodic, dtype=np.bool_))
+
+
+def _chunks(n: int) -> int:
+    return max(1, min(n, 16 * nb.get_num_threads()))
+
+
+@nb.njit(cache=True)
+def _wrap(j, n):
+    """``j // n`` for ``n > 0``, without a division in the common cases."""
+    if j >= 0:
+        return 0 if j < n else (1 if j < 2 * n else j // n)
+    return -1 if j >= -n else j // n
+
+
+@nb.njit(cache=True)
+def _runs(x, y, z, reach, cell_start, shape, width, size, periodic, self_row, runs):
+    """Runs of rows (of the cell order) that may hold a neighbour of the point ``(x, y, z)``.
+
+    Columns of cells whose rectangle lies within ``reach`` of the point in x and y
+    are taken; in each, only the cells within the chord ``reach`` allows in z. A
+    run is a stretch of consecutive cells of one column through one periodic image,
+    so its rows are consecutive: ``runs[k] = (first row, end row, sx, sy, sz)``.
+    With ``self_row >= 0`` only half the pairs are kept, so that each unordered pair
+    (with its image) comes once: runs through a negative image are left out, and
+    through no image only the rows after ``self_row``. Returns the number of runs.
+    """
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    wx, wy, wz = width[0], width[1], width[2]
+    count = 0
+    jx0, jx1 = int(math.floor((x - reach) / wx)), int(math.floor((x + reach) / wx))
+    if not periodic[0]:
+        jx0, jx1 = max(jx0, 0), min(jx1, nx - 1)
+    jy0, jy1 = int(math.floor((y - reach) / wy)), int(math.floor((y + reach) / wy))
+    if not periodic[1]:
+        jy0, jy1 = max(jy0, 0), min(jy1, ny - 1)
+    for jx in range(jx0, jx1 + 1):
+        gx = max(0.0, jx * wx - x, x - (jx + 1) * wx)
+        wrap_x = _wrap(jx, nx) if periodic[0] else 0
+        for jy in range(jy0, jy1 + 1):
+            gy = max(0.0, jy * wy - y, y - (jy + 1) * wy)
+            left = reach * reach - gx * gx - gy * gy
+            if left < 0.0:
+                continue
+            wrap_y = _wrap(jy, ny) if periodic[1] else 0
+            column = ((jx - wrap_x * nx) * ny + (jy - wrap_y * ny)) * nz
+            chord = math.sqrt(left)
+            jz, jz1 = int(math.floor((z - chord) / wz)), int(math.floor((z + chord) / wz))
+            if not periodic[2]:
+                jz, jz1 = max(jz, 0), min(jz1, nz - 1)
+            while jz <= jz1:
+                wrap_z = _wrap(jz, nz) if periodic[2] else 0
+                last = min(jz1, (wrap_z + 1) * nz - 1) if periodic[2] else jz1
+                first_row = cell_start[column + jz - wrap_z * nz]
+                end_row = cell_start[column + last - wrap_z * nz + 1]
+                jz = last + 1
+                if self_row >= 0:
+                    if wrap_x < 0 or (wrap_x == 0 and (wrap_y < 0 or (wrap_y == 0 and wrap_z < 0))):
+                        continue
+                    if wrap_x == 0 and wrap_y == 0 and wrap_z == 0:
+                        first_row = max(first_row, self_row + 1)
+                if first_row >= end_row:
+                    continue
+                if count == runs.shape[0]:
+                    return -1
+                runs[count, 0], runs[count, 1] = first_row, end_row
+                runs[count, 2] = wrap_x * size[0]
+                runs[count, 3] = wrap_y * size[1]
+                runs[count, 4] = wrap_z * size[2]
+                count += 1
+    return count
+
+
+def _run_capacity(reach: float, shape: IntArray, width: FloatArray, periodic) -> int:
+    """Most runs one point can have (columns times the z runs of one column)."""
+    across = [int(math.floor(2 * reach / w)) + 2 for w in width[:2]]
+    z_runs = int(math.ceil(2 * reach / (shape[2] * width[2]))) + 2 if periodic[2] else 1
+    return across[0] * across[1] * z_runs
+
+
+@nb.njit(cache=True)
+def _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size, periodic, a,
+                  runs, order, start, first, second, separation, fill):
+    """Pairs of row ``a`` with later rows (or images); counted, or written from ``start``."""
+    xa, ya, za = coords[a, 0], coords[a, 1], coords[a, 2]
+    n_runs = _runs(xa, ya, za, reach - (reach - cutoff) * 0.5 + grow[a], cell_start, shape,
+                   width, size, periodic, a, runs)
+    count = 0
+    for k in range(n_runs):
+        sx, sy, sz = runs[k, 2], runs[k, 3], runs[k, 4]
+        for b in range(int(runs[k, 0]), int(runs[k, 1])):
+            ex = (xa - coords[b, 0]) - sx
+            ey = (ya - coords[b, 1]) - sy
+            ez = (za - coords[b, 2]) - sz
+            pair_reach = cutoff + grow[a] + grow[b]
+            if ex * ex + ey * ey + ez * ez > pair_reach * pair_reach:
+                continue
+            if fill:
+                i, j = order[a], order[b]
+                m = start + count
+                if i <= j:
+                    first[m], second[m] = i, j
+                    separation[m, 0], separation[m, 1], separation[m, 2] = ex, ey, ez
+                else:
+                    first[m], second[m] = j, i
+                    separation[m, 0], separation[m, 1], separation[m, 2] = -ex, -ey, -ez
+            count += 1
+    return count
+
+
+@nb.njit(cache=True, parallel=True)
+def _count_pairs(coords, order, cell_start, shape, width, size, periodic, grow, cutoff, reach,
+                 capacity, chunks):
+    n = coords.shape[0]
+    counts = np.zeros(n, dtype=np.int64)
+    dummy_i = np.zeros(0, dtype=np.int64)
+    dummy_s = np.zeros((0, 3))
+    for chunk in nb.prange(chunks):
+        runs = np.empty((capacity, 5))
+        for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
+            counts[a] = _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size,
+                                      periodic, a, runs, order, 0, dummy_i, dummy_i, dummy_s,
+                                      False)
+    return counts
+
+
+@nb.njit(cache=True, parallel=True)
+def _fill_pairs(coords, order, cell_start, shape, width, size, periodic, grow, cutoff, reach,
+                capacity, chunks, start, first, second, separation):
+    n = coords.shape[0]
+    for chunk in nb.prange(chunks):
+        runs = np.empty((capacity, 5))
+        for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
+            _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size, periodic,
+                          a, runs, order, start[a], first, second, separation, True)
+
+
+def pair_histogram(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_],
+                   key: IntArray, n_keys: int, r_max: float, dr: float) -> IntArray:
+    """Ordered pair counts by ``(key[i], key[j], bin)`` for centre distances below ``r_max``.
+
+    Bin ``b`` holds distances in ``[b dr, (b + 1) dr)``; every pair counts in
+    both orders, once per periodic image within reach (a centre's own images
+    included, itself not). Returns an ``(n_keys, n_keys, n_bins)`` array of
+    integers, ``n_bins = ceil(r_max / dr)`` rounded as the caller's bins.
+    """
+    center = np.ascontiguousarray(np.asarray(center, dtype=np.float64).reshape(-1, 3))
+    n_bins = max(int(math.floor(r_max / dr + 1e-9)), 0)
+    if center.shape[0] == 0 or n_bins == 0:
+        return np.zeros((n_keys, n_keys, n_bins), dtype=np.int64)
+    cells = cell_list(center, np.asarray(box, dtype=np.float64), np.asarray(periodic, dtype=bool),
+                      n_bins * dr, HISTOGRAM_SPLIT)
+    key = np.ascontiguousarray(np.asarray(key, dtype=np.int64)[cells[1]])
+    capacity = _run_capacity(n_bins * dr, cells[3], cells[4], cells[6])
+    counts = _histogram(*cells, key, n_keys, n_bins, float(dr), capacity,  # type: ignore[call-arg]
+                        _chunks(center.shape[0]))
+    return counts.reshape(n_keys, n_keys, n_bins)
+
+
+@nb.njit(cache=True, parallel=True)
+def _histogram(coords, order, cell_start, shape, width, size, periodic, key, n_keys, n_bins, dr,
+               capacity, chunks):
+    n = coords.shape[0]
+    r_max = n_bins * dr
+    r2 = r_max * r_max
+    per = n_keys * n_keys * n_bins
+    partial = np.zeros((chunks, per), dtype=np.int64)
+    for chunk in nb.prange(chunks):
+        hist = partial[chunk]
+        runs = np.empty((capacity, 5))
+        for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
+            xa, ya, za = coords[a, 0], coords[a, 1], coords[a, 2]
+            ka = key[a]
+            n_runs = _runs(xa, ya, za, r_max, cell_start, shape, width, size, periodic, a, runs)
+            for k in range(n_runs):
+                sx, sy, sz = runs[k, 2], runs[k, 3], runs[k, 4]
+                for b in range(int(runs[k, 0]), int(runs[k, 1])):
+                    ex = (xa - coords[b, 0]) - sx
+                    ey = (ya - coords[b, 1]) - sy
+                    ez = (za - coords[b, 2]) - sz
+                    d2 = ex * ex + ey * ey + ez * ez
+                    if d2 >= r2:
+                        continue
+                    bin_ = int(math.sqrt(d2) / dr)
+                    if bin_ >= n_bins:
+                        continue
+                    kb = key[b]
+                    hist[(ka * n_keys + kb) * n_bins + bin_] += 1
+                    hist[(kb * n_keys + ka) * n_bins + bin_] += 1
+    return partial.sum(axis=0)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import nnls
@@ -178,10 +179,10 @@ def certify_spheres(
     if overlap_tolerance < 0 or contact_tolerance < 0:
         raise ValueError("tolerances must not be negative")
     radius = packing.radius
-    reach = 2.0 * float(radius.max(initial=0.0)) * (1.0 + max(overlap_tolerance,
-                                                             contact_tolerance))
+    # a pair is checked when its surface gap is within the larger tolerance of its larger radius
+    slack = float(radius.max(initial=0.0)) * max(overlap_tolerance, contact_tolerance)
     first, second, separation = neighbour_pairs(packing.center, packing.box,
-                                                packing.periodic, reach)
+                                                packing.periodic, slack, radius=radius)
     smaller = np.minimum(radius[first], radius[second])
     relative_gap = (np.linalg.norm(separation, axis=1) - radius[first] - radius[second]) / smaller
     results = [_check_overlap(first, second, relative_gap, overlap_tolerance),
@@ -252,13 +253,11 @@ def _check_stable(
     later, separation = later[distinct], separation[distinct]
     # separation points from `later`'s image to `earlier`: the normal on `later` is its negative
     normal = -separation / np.linalg.norm(separation, axis=1)[:, None]
-    order = np.argsort(later, kind="stable")
-    later, normal = later[order], normal[order]
-    count = np.bincount(later, minlength=packing.n)
-    start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    start, normal = _group_by_sphere(later, np.ascontiguousarray(normal), packing.n)
+    count = np.diff(start)
     supported |= _balanced_three(normal, start, (count == 3) & ~supported)
     for k in np.flatnonzero((count > 0) & ~supported):
-        supported[k] = _balanced(normal[start[k]:start[k] + count[k]])
+        supported[k] = _balanced(normal[start[k]:start[k + 1]])
     unstable = np.flatnonzero(~supported)
     shown = [int(k) for k in unstable[:_SHOWN]]
     details = {"n_unstable": int(unstable.size), "unstable_indices": shown,
@@ -268,20 +267,46 @@ def _check_stable(
     return "stable", unstable.size == 0, details, failure
 
 
-def _balanced_three(
-    normal: FloatArray, start: IntArray, candidate: NDArray[np.bool_]
-) -> NDArray[np.bool_]:
-    """Spheres with three supports whose unique weights are all non-negative."""
-    accepted = np.zeros(candidate.size, dtype=bool)
-    spheres = np.flatnonzero(candidate)
-    if spheres.size == 0:
-        return accepted
-    matrices = normal[start[spheres][:, None] + np.arange(3)].transpose(0, 2, 1)
-    regular = np.abs(np.linalg.det(matrices)) > 1e-9
-    spheres, matrices = spheres[regular], matrices[regular]
-    gravity = np.broadcast_to(np.array([0.0, 0.0, 1.0])[:, None], (spheres.size, 3, 1))
-    weights = np.linalg.solve(matrices, gravity)[..., 0]
-    accepted[spheres[np.all(weights >= _LAMBDA_FLOOR, axis=1)]] = True
+@nb.njit(cache=True)
+def _group_by_sphere(sphere: IntArray, rows: FloatArray, n: int) -> tuple[IntArray, FloatArray]:
+    """Rows grouped by their sphere (a counting sort, stable): ``rows[start[k]:start[k + 1]]``
+    are sphere ``k``'s."""
+    start = np.zeros(n + 1, dtype=np.int64)
+    for k in sphere:
+        start[k + 1] += 1
+    for k in range(n):
+        start[k + 1] += start[k]
+    fill = start[:-1].copy()
+    out = np.empty_like(rows)
+    for m in range(sphere.size):
+        out[fill[sphere[m]]] = rows[m]
+        fill[sphere[m]] += 1
+    return start, out
+
+
+@nb.njit(cache=True)
+def _balanced_three(normal: FloatArray, start: IntArray,
+                    candidate: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """Spheres with three supports whose unique weights are all non-negative.
+
+    Solves ``[n_1 n_2 n_3] w = e_z`` by Cramer's rule; a system with
+    ``|det| <= 1e-9`` is left to the caller's least squares, and so is one
+    rejected here, so rounding at the boundary can only cost time.
+    """
+    accepted = np.zeros(candidate.size, dtype=np.bool_)
+    for k in range(candidate.size):
+        if not candidate[k]:
+            continue
+        a, b, c = normal[start[k]], normal[start[k] + 1], normal[start[k] + 2]
+        bc = (b[0] * c[1] - b[1] * c[0])  # z of b x c: det[e_z b c]
+        ca = (c[0] * a[1] - c[1] * a[0])
+        ab = (a[0] * b[1] - a[1] * b[0])
+        det = (a[0] * (b[1] * c[2] - b[2] * c[1]) - a[1] * (b[0] * c[2] - b[2] * c[0])
+               + a[2] * (b[0] * c[1] - b[1] * c[0]))
+        if abs(det) <= 1e-9:
+            continue
+        accepted[k] = bc / det >= _LAMBDA_FLOOR and ca / det >= _LAMBDA_FLOOR \
+            and ab / det >= _LAMBDA_FLOOR
     return accepted
 
 
