@@ -35,13 +35,13 @@ _EPS_FEASIBLE = 1e-12
 _EPS_MOVE = 1e-10
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def min_image(d, length):
     """Shortest periodic representative of a coordinate difference."""
     return d - length * math.floor(d / length + 0.5)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach):
     """Spheres touching the sphere ``(p, r)`` within ``eps``; returns their count.
 
@@ -73,7 +73,7 @@ def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach):
     return n
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def unit_normals(p, pos, n, out, distance):
     """Unit vectors from the supports ``pos[:n]`` to ``p`` into ``out``, lengths into ``distance``."""
     for k in range(n):
@@ -87,21 +87,21 @@ def unit_normals(p, pos, n, out, distance):
             out[k, i] /= d
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _normals(p, pos, n):
     normals = np.empty((n, 3))
     unit_normals(p, pos, n, normals, np.empty(n))
     return normals
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def det3(a, b, c):
     """Determinant of the 3 x 3 matrix with columns ``a``, ``b``, ``c``."""
     return (a[0] * (b[1] * c[2] - b[2] * c[1]) - b[0] * (a[1] * c[2] - a[2] * c[1])
             + c[0] * (a[1] * b[2] - a[2] * b[1]))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _feasible(normals, n, v, skip_a, skip_b):
     norm = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     for k in range(n):
@@ -112,7 +112,7 @@ def _feasible(normals, n, v, skip_a, skip_b):
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _stable_triple(normals, n):
     for i in range(n):
         for j in range(i + 1, n):
@@ -130,7 +130,7 @@ def _stable_triple(normals, n):
     return False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def decide(p, pos, n, v):
     """What gravity does to a sphere at ``p`` touching ``n`` supports at ``pos``.
 
@@ -140,7 +140,7 @@ def decide(p, pos, n, v):
     return decide_with(p, pos, n, v, -1)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def decide_with(p, pos, n, v, need):
     """:func:`decide` among the motions that keep support ``need`` (``-1``: any).
 

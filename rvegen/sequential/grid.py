@@ -61,7 +61,7 @@ def _grown(array: np.ndarray, size: int, fill: int = -1) -> np.ndarray:
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _axis_range(lo: float, hi: float, h: float, n: int, periodic: bool) -> tuple[int, int]:
     i0 = int(math.floor(lo / h))
     i1 = int(math.floor(hi / h))
@@ -72,7 +72,7 @@ def _axis_range(lo: float, hi: float, h: float, n: int, periodic: bool) -> tuple
     return max(i0, 0), min(i1, n - 1)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def grid_insert(sphere, center, radius, params, shape, head, next_entry, entry_sphere, counters):
     """Register sphere ``sphere`` (centre in the cell, radius) in the grid."""
     half = 0.5 * params[2]
@@ -94,7 +94,7 @@ def grid_insert(sphere, center, radius, params, shape, head, next_entry, entry_s
                 head[cell] = entry
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def grid_query(lo, hi, params, shape, head, next_entry, entry_sphere, counters, stamp, out):
     """Spheres that may meet the box ``[lo, hi]``; written to ``out``, count returned."""
     half = 0.5 * params[2]
@@ -105,13 +105,13 @@ def grid_query(lo, hi, params, shape, head, next_entry, entry_sphere, counters, 
                      counters[1], stamp, out)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def grid_layer(z, params, shape):
     """Index of the layer of cells holding height ``z`` (clipped to the grid)."""
     return min(max(int(math.floor(z / params[2])), 0), shape[2] - 1)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def grid_scan(lo, hi, z0, z1, count, params, shape, head, next_entry, entry_sphere, mark,
               stamp, out):
     """Append to ``out[count:]`` the unstamped spheres of layers ``z0..z1`` near ``[lo, hi]``."""

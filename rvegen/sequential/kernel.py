@@ -62,7 +62,7 @@ _MAX_REROUTES = 12
 _GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _fall(p, r, cen, rad, grid, buf, ids, n_contacts):
     """Drop ``p`` vertically onto the highest sphere below it, or the floor.
 
@@ -104,7 +104,7 @@ def _fall(p, r, cen, rad, grid, buf, ids, n_contacts):
     return best
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _arc_circle(p, support, az, circle):
     """Vertical great circle over one support; returns ``(phi0, s, psi_end)``."""
     dx, dy = p[0] - support[0], p[1] - support[1]
@@ -120,7 +120,7 @@ def _arc_circle(p, support, az, circle):
     return phi0, -1.0, max(phi0, 0.0)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _ring_circle(p, a, b, v, az, circle):
     """Circle of centres touching two supports; returns ``(phi0, s, psi_end)``."""
     e = b - a
@@ -151,7 +151,7 @@ def _ring_circle(p, a, b, v, az, circle):
     return phi0, s, travel(-0.5 * math.pi, phi0, s)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _release_height(p, a, b):
     """Height at which support ``a`` of a two-support roll stops carrying the sphere.
 
@@ -169,7 +169,7 @@ def _release_height(p, a, b):
     return (a[2] / ra - c * b[2] / rb) / slope
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a, skip_b, ids,
                     n_contacts):
     """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2, touching)``.
@@ -200,14 +200,18 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
         dz = cen[k, 2] - circle[2]
         if abs(dz) > limit:
             continue
+        # images other than the nearest are at least half a period away: only a period
+        # shorter than twice the reach needs them
+        x_images = 1 if params[3] > 2.0 * limit else 3
+        y_images = 1 if params[4] > 2.0 * limit else 3
         dx0 = min_image(cen[k, 0] - circle[0], params[3])
         dy0 = min_image(cen[k, 1] - circle[1], params[4])
-        for sx in (-1.0, 0.0, 1.0):
-            dx = dx0 + sx * params[3]
+        for ix in range(x_images):
+            dx = dx0 + (ix - x_images // 2) * params[3]
             if abs(dx) > limit:
                 continue
-            for sy in (-1.0, 0.0, 1.0):
-                dy = dy0 + sy * params[4]
+            for iy in range(y_images):
+                dy = dy0 + (iy - y_images // 2) * params[4]
                 if abs(dy) > limit or dx * dx + dy * dy + dz * dz > limit * limit:
                     continue
                 if not near_circle(circle, dx, dy, dz, contact):
@@ -228,7 +232,7 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
     return obstacles, n
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
     """Travel angle of the first event in closed form; returns ``(psi, is_floor)``."""
     psi = psi_end
@@ -248,7 +252,7 @@ def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
     return psi, floor
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _entered_contact(circle, phi0, s, psi, obstacles, n_obs):
     """Index into ``ids`` of a sphere touching at the start that the leg ``[0, psi]`` runs into.
 
@@ -276,7 +280,7 @@ def _entered_contact(circle, phi0, s, psi, obstacles, n_obs):
     return -1
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights, step):
     """First increment of ``step`` radians at which something happens (the paper's way)."""
     point = np.empty(3)
@@ -300,7 +304,7 @@ def _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights, 
             return psi, False
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _solve_small(gram, rhs, n, out):
     """Solve an ``n x n`` (n <= 3) system by Cramer's rule; False when singular."""
     if n == 1:
@@ -323,7 +327,7 @@ def _solve_small(gram, rhs, n, out):
     return True
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _polish(p, pos, reach, n, work):
     """Two Gauss-Newton steps putting ``p`` back at the contact distances of its supports.
 
@@ -345,7 +349,7 @@ def _polish(p, pos, reach, n, work):
                 p[i] -= jac[k, i] * y[k]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts):
     """Drop one sphere of radius ``r`` at ``(x, y)``; its resting centre goes to ``out``.
 
@@ -447,7 +451,7 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     return TOO_MANY_EVENTS
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def deposit_batch(cen, rad, phase, state, grid, buf, radii, phases, drops, azimuths, settings):
     """Deposit a batch of spheres, each the lowest of ``trials`` drops.
 
