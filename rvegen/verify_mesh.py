@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.errors import InputError
+from rvegen.rows import unique_rows
 from rvegen.verify import Certificate
 
 __all__ = ["certify_mesh", "certify_mesh_file", "tetra_volumes", "element_volumes"]
@@ -131,7 +132,7 @@ def _conformity(points: NDArray, cells: NDArray, box: NDArray, tol: float) -> tu
     faces = np.concatenate([cells[:, [1, 2, 3]], cells[:, [0, 2, 3]], cells[:, [0, 1, 3]],
                             cells[:, [0, 1, 2]]])
     faces.sort(axis=1)
-    unique, counts = _face_counts(faces, points.shape[0])
+    unique, _, counts = unique_rows(faces, points.shape[0])
     single = unique[counts == 1]
     on_box = np.zeros(len(single), dtype=bool)
     for axis in range(3):
@@ -142,26 +143,6 @@ def _conformity(points: NDArray, cells: NDArray, box: NDArray, tol: float) -> tu
     return bad_single == 0 and over == 0, {"faces_unmatched": bad_single,
                                           "faces_shared_by_more_than_two": over,
                                           "boundary_faces": int(len(single))}
-
-
-def _face_counts(faces: NDArray, n_nodes: int) -> tuple[NDArray, NDArray]:
-    """Distinct faces (rows of sorted node numbers) and how many elements hold each.
-
-    A face is one integer ``(a n + b) n + c`` when ``n^3`` fits in 63 bits (up
-    to 2,097,151 nodes), and one sort of those keys finds the repeats; larger
-    meshes sort the rows themselves.
-    """
-    if n_nodes ** 3 >= 2 ** 63 or len(faces) == 0:
-        return np.unique(faces, axis=0, return_counts=True)
-    n = np.int64(n_nodes)
-    key = (faces[:, 0].astype(np.int64) * n + faces[:, 1]) * n + faces[:, 2]
-    key.sort()
-    first = np.flatnonzero(np.concatenate([[True], key[1:] != key[:-1]]))
-    counts = np.diff(np.append(first, key.size))
-    distinct = key[first]
-    c = distinct % n
-    b = (distinct // n) % n
-    return np.stack([distinct // (n * n), b, c], axis=1), counts
 
 
 def _periodic(points: NDArray, box: NDArray, periodic: NDArray, tol: float) -> tuple[bool, dict]:

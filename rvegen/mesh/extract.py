@@ -8,6 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rvegen.rows import unique_rows
+
 __all__ = ["Extracted", "extract"]
 
 #: gmsh element type -> (meshio cell type, node permutation gmsh -> meshio/VTK)
@@ -148,8 +150,7 @@ def orient_outward(points: NDArray, volume_cells: NDArray, volume_particle: NDAr
     face_owner = np.repeat(volume_particle, 4)
     tri = triangles[:, :3]
     keys = np.concatenate([np.sort(faces, axis=1), np.sort(tri, axis=1)])
-    _, group = np.unique(keys, axis=0, return_inverse=True)
-    group = group.reshape(-1)
+    _, group, _ = unique_rows(keys, points.shape[0])
     face_group, tri_group = group[: len(faces)], group[len(faces):]
     # a face of the owner's tetrahedra with the triangle's group: sort faces by (group, owner)
     order = np.lexsort((face_owner, face_group))
