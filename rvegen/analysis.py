@@ -118,6 +118,13 @@ def contacts(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     a periodic edge shorter than four radii allows more than one, or a row
     ``(i, i)`` for a sphere touching its own image.
     """
+    first, second = _touching(packing, tolerance)
+    order = np.lexsort((second, first))
+    return np.stack([first[order], second[order]], axis=1)
+
+
+def _touching(packing: Packing, tolerance: float) -> tuple[IntArray, IntArray]:
+    """The pairs of :func:`contacts`, unordered."""
     _require_spheres(packing, "contacts")
     if tolerance < 0:
         raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
@@ -125,11 +132,9 @@ def contacts(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     slack = float(radius.max(initial=0.0)) * tolerance  # at least each pair's own tolerance
     first, second, separation = neighbour_pairs(
         packing.center, packing.box, packing.periodic, slack, radius=radius)
-    gap = np.linalg.norm(separation, axis=1) - (radius[first] + radius[second])
+    gap = np.sqrt(np.einsum("ij,ij->i", separation, separation)) - (radius[first] + radius[second])
     touching = gap <= tolerance * np.minimum(radius[first], radius[second])
-    first, second = first[touching], second[touching]
-    order = np.lexsort((second, first))
-    return np.stack([first[order], second[order]], axis=1)
+    return first[touching], second[touching]
 
 
 def coordination_numbers(packing: Packing, tolerance: float = 1e-6) -> IntArray:
@@ -140,8 +145,9 @@ def coordination_numbers(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     The coordination number of Zhou, Zhang & Chen (2009): the number of
     spheres in contact with a given sphere, with contacts as in :func:`contacts`.
     """
-    pairs = contacts(packing, tolerance)
-    return np.bincount(pairs.ravel(), minlength=packing.n).astype(np.int64)
+    first, second = _touching(packing, tolerance)
+    return (np.bincount(first, minlength=packing.n)
+            + np.bincount(second, minlength=packing.n)).astype(np.int64)
 
 
 def coordination_histogram(numbers: IntArray) -> list[int]:

@@ -25,7 +25,7 @@ __all__ = ["neighbour_pairs", "cell_list", "pair_histogram"]
 #: cells per search distance: the pair search (short reach, few centres per cell)
 #: and the histogram (a reach of many diameters) have their own optimum
 PAIR_SPLIT = 1.0
-HISTOGRAM_SPLIT = 2.0
+HISTOGRAM_SPLIT = (3.0, 3.0, 10.0)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -95,7 +95,7 @@ def neighbour_pairs(
 
 
 def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], reach: float,
-              split: float = 1.0):
+              split: float | tuple[float, float, float] = 1.0):
     """Centres sorted into cells, for searches up to ``reach``.
 
     Returns ``(coords, order, cell_start, shape, width, size, periodic)``:
@@ -103,7 +103,8 @@ def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], 
     cell order (x, then y, then z: the cells of a column along z are
     consecutive), which centre each row is, where each cell's rows start, the
     number of cells and their width per axis, the box size and the periodic
-    axes. Cells are about ``reach / split`` wide, but never fewer than about
+    axes. Cells are about ``reach / split`` wide (``split`` per axis, or one for
+    all), but never fewer than about
     one centre per cell on average (a periodic axis holds a whole number of
     them), so a tiny reach in a large box costs no memory.
     """
@@ -114,8 +115,11 @@ def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], 
     coords -= np.where(periodic, 0.0, coords.min(axis=0, initial=0.0))
     extent = np.where(periodic, size, coords.max(axis=0, initial=0.0))
     n = max(coords.shape[0], 1)
-    wanted = max(reach / max(split, 1e-300), 1e-300)
-    wanted = max(wanted, float(np.prod(np.maximum(extent, 1e-300)) / n) ** (1.0 / 3.0))
+    split = np.broadcast_to(np.asarray(split, dtype=np.float64), (3,))
+    wanted = np.maximum(reach / np.maximum(split, 1e-300), 1e-300)
+    # about one centre per cell at least: the cells' volume is at least the box's over n
+    floor = float(np.prod(np.maximum(extent, 1e-300)) / n) / float(np.prod(wanted))
+    wanted = wanted * max(1.0, floor) ** (1.0 / 3.0)
     shape = np.clip(np.floor(extent / wanted), 1, 1 << 20).astype(np.int64)
     width = np.where(periodic, np.maximum(extent, 1e-300) / shape, wanted)
     shape = np.where(periodic, shape, np.floor(extent / width).astype(np.int64) + 1)
