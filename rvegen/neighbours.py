@@ -115,8 +115,8 @@ def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], 
     coords -= np.where(periodic, 0.0, coords.min(axis=0, initial=0.0))
     extent = np.where(periodic, size, coords.max(axis=0, initial=0.0))
     n = max(coords.shape[0], 1)
-    split = np.broadcast_to(np.asarray(split, dtype=np.float64), (3,))
-    wanted = np.maximum(reach / np.maximum(split, 1e-300), 1e-300)
+    per_axis = np.broadcast_to(np.asarray(split, dtype=np.float64), (3,))
+    wanted = np.maximum(reach / np.maximum(per_axis, 1e-300), 1e-300)
     # about one centre per cell at least: the cells' volume is at least the box's over n
     floor = float(np.prod(np.maximum(extent, 1e-300)) / n) / float(np.prod(wanted))
     wanted = wanted * max(1.0, floor) ** (1.0 / 3.0)
