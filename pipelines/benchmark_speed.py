@@ -19,7 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from common import DOCS, bed_scene, machine, monosize, pack_once, save_json, warm_up  # noqa: E402
+from common import DOCS, bed_scene, kept_section, machine, monosize, pack_once, save_json, warm_up  # noqa: E402
 
 SPHERES_PER_AREA = 6.9  # a full 50-high monosize bed holds about this many spheres per unit area
 REPEATS = {1_000: 7, 10_000: 5, 100_000: 3, 1_000_000: 1}
@@ -83,11 +83,12 @@ def write_markdown(rows: list[dict], paper: dict, info: dict) -> Path:
               "lowest trial and inserting it are paid once.", "",
               "Targets of the issue: the paper's box in under 0.5 s once compiled; 10^6 spheres "
               "(no shaking) in under 2 minutes; the cost per sphere at 10^6 at most twice that "
-              "at 10^4. The growth from 10^5 to 10^6 is most likely memory traffic (the centres, "
-              "radii and grid of a 10^6 bed no longer fit in cache); it has not been profiled.",
+              "at 10^4. Every stage of `rvegen run`, analysis and certificate included, is timed "
+              "below (pipelines/benchmark_stages.py).",
               ""]
     path = DOCS / "benchmarks.md"
-    path.write_text("\n".join(lines))
+    stages = kept_section(path, "stages")  # written by pipelines/benchmark_stages.py
+    path.write_text("\n".join(lines) + ("\n" + stages + "\n" if stages else ""))
     return path
 
 
