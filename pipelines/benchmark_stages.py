@@ -11,6 +11,7 @@ run. Writes the "stages" section of docs/benchmarks.md and
 docs/data/benchmark_stages.json.
 
     python pipelines/benchmark_stages.py [--max-n 1000000] [--shaking-max-n 1000000]
+    python pipelines/benchmark_stages.py --add 10000000    # one more size, merged
 """
 
 from __future__ import annotations
@@ -40,17 +41,22 @@ code = main(["run", sys.argv[1], "--out", sys.argv[2], "--quiet"])
 wall = time.perf_counter() - started
 print(json.dumps({"code": code, "wall": wall,
                   "peak_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+sys.exit(code)
 """
 
 _STAGES = """
 import json, sys, time, numba
 from rvegen import pipeline
 from rvegen.packing import load_packing
+from rvegen.packing import Packing
 packing = load_packing(sys.argv[1])
+few = Packing.spheres(packing.center[:2000], packing.radius[:2000], packing.box,
+                      periodic=packing.periodic, phase=packing.phase[:2000],
+                      population_names=packing.population_names)
 out = {}
 for threads in (1, 2):
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-    pipeline.measure(packing), pipeline.certify(packing)  # warm
+    pipeline.measure(few), pipeline.certify(few)  # load the kernels
     times = {"analyse": [], "check": []}
     for _ in range(int(sys.argv[2])):
         t = time.perf_counter(); pipeline.measure(packing); times["analyse"].append(time.perf_counter() - t)
@@ -64,7 +70,8 @@ def scene_text(n_target: int, trials: int, seed: int) -> str:
     width = math.sqrt(n_target / SPHERES_PER_AREA)
     return (f"[container]\nsize = [{width:.4f}, {width:.4f}, 50.0]\nperiodic = [true, true, false]\n"
             "[[population]]\nname = \"mono\"\nshape = \"sphere\"\nradius = 1.0\n"
-            f"[packing]\nmethod = \"drop\"\ntrials = {trials}\nseed = {seed}\n")
+            f"[packing]\nmethod = \"drop\"\ntrials = {trials}\nseed = {seed}\n"
+            f"[limits]\nparticles = {max(10_000_000, 3 * n_target)}\n")
 
 
 def _python(code: str, *args: str, threads: int) -> dict:
@@ -118,8 +125,14 @@ def write_page(rows: list[dict], info: dict) -> Path:
             f"{m['wall']:.2f} | {m['pack']:.2f} | {m['analyse']:.2f} | {m['check']:.2f} | "
             f"{m['files']:.2f} | {m['n'] / m['pack']:,.0f} | {m['n'] / m['wall']:,.0f} | "
             f"{m['analyse'] / m['pack']:.2f} | {m['peak_mib']:,.0f} | {ratio:.2f} |")
-    lines += ["", "Analysis and certificate on the same packing with one and two threads "
-              "(median of up to three repeats):", "",
+    lines += ["", "A stage's time in a fresh process includes loading its compiled kernels from "
+              "numba's cache: about 1.3 s for the deposition (the whole pack stage of N = 1,000), "
+              "0.1 s for the analysis and 0.4 s for the certificate (compare the in-process "
+              "times below). That fixed cost is why the cost per sphere against 10^4 is above 1 "
+              "at 10^3 and below 1 at 10^5; the deposition's own cost per sphere, warm, is in the "
+              "table above.", "",
+              "Analysis and certificate on the same packing, in one process with the kernels "
+              "loaded, with one and two threads (median of up to three repeats):", "",
               "| N | shaking | analyse, 1 thread (s) | analyse, 2 threads (s) | speed-up | "
               "check, 1 thread (s) | check, 2 threads (s) | speed-up |",
               "|---|---|---|---|---|---|---|---|"]
@@ -139,6 +152,8 @@ def main() -> None:
     parser.add_argument("--max-n", type=int, default=1_000_000)
     parser.add_argument("--shaking-max-n", type=int, default=1_000_000)
     parser.add_argument("--redraw", action="store_true", help="rewrite the page from the JSON")
+    parser.add_argument("--add", type=int, nargs="+", metavar="N",
+                        help="run only these sizes (no shaking) and merge them into the JSON")
     args = parser.parse_args()
     if args.redraw:
         data = load_json("benchmark_stages")
@@ -146,6 +161,20 @@ def main() -> None:
         return
     info = machine()
     rows = []
+    if args.add:
+        rows = [r for r in load_json("benchmark_stages")["rows"]
+                if not (r["trials"] == 1 and r["n_target"] in args.add)]
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            (work / "warm.toml").write_text(scene_text(500, 2, 0))
+            _python(_RUN, str(work / "warm.toml"), str(work / "warm"), threads=1)
+            for n in args.add:
+                rows.append(bench(n, 1, work))
+                print(rows[-1]["median"], flush=True)
+        rows.sort(key=lambda r: (r["trials"], r["n_target"]))
+        save_json("benchmark_stages", {"machine": info, "rows": rows})
+        print(write_page(rows, info))
+        return
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         (work / "warm.toml").write_text(scene_text(500, 2, 0))
