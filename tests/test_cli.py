@@ -49,6 +49,12 @@ def test_run_writes_packing_and_metrics(examples, tmp_path):
     np.testing.assert_allclose(metrics["box"], packing.box)
 
 
+def test_o_is_short_for_out(examples, tmp_path):
+    assert main(["pack", str(examples / "powder_bed.toml"), "-o", str(tmp_path / "bed"), *SMALL,
+                 "--set", "packing.trials=1"]) == 0
+    assert (tmp_path / "bed" / "packing.npz").is_file()
+
+
 def test_pack_then_check(examples, tmp_path, capsys):
     out = tmp_path / "bed"
     assert main(["pack", str(examples / "powder_bed.toml"), "--out", str(out), *SMALL,

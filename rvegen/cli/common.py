@@ -11,7 +11,7 @@ from typing import Any
 def add_scene_arguments(parser: argparse.ArgumentParser) -> None:
     """``SCENE``, ``--out`` and ``--set`` as every scene-driven subcommand takes them."""
     parser.add_argument("scene", metavar="SCENE", help="scene file (TOML)")
-    parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    parser.add_argument("-o", "--out", metavar="DIR", required=True, help="output folder")
     parser.add_argument("--set", metavar="TABLE.KEY=VALUE", action="append", default=[],
                         dest="overrides",
                         help="override one scene entry, value in TOML syntax "

@@ -20,7 +20,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("mesh", help="mesh a packing.npz: DIR/mesh.<ext>, "
                                  "DIR/surface.<ext>, DIR/mesh.json", description=__doc__)
     parser.add_argument("packing", metavar="PACKING", help="packing.npz")
-    parser.add_argument("--out", metavar="DIR", required=True, help="output folder")
+    parser.add_argument("-o", "--out", metavar="DIR", required=True, help="output folder")
     parser.add_argument("--scene", metavar="SCENE", help="scene whose [mesh] and [limits] to use")
     parser.add_argument("--set", metavar="mesh.KEY=VALUE", action="append", default=[],
                         dest="overrides",

@@ -19,7 +19,7 @@ def add_parser(commands: argparse._SubParsersAction) -> None:
     parser = commands.add_parser("sweep", help="many realisations of a scene on Dask",
                                  description=__doc__)
     parser.add_argument("sweep", metavar="SWEEP", help="sweep file (TOML)")
-    parser.add_argument("--out", required=True, metavar="DIR",
+    parser.add_argument("-o", "--out", required=True, metavar="DIR",
                         help="folder of the realisations, results.csv and report.html")
     parser.add_argument("--scheduler", metavar="ADDRESS", default=None,
                         help="a running Dask scheduler (tcp://host:8786); default: a local cluster")
