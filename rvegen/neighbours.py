@@ -82,15 +82,17 @@ def neighbour_pairs(
     cells = cell_list(center, box, periodic, reach, PAIR_SPLIT)
     grow = np.ascontiguousarray(grow[cells[1]])
     capacity = _run_capacity(reach, cells[3], cells[4], cells[6])
-    counts = _count_pairs(*cells, grow, float(cutoff), reach, capacity,  # type: ignore[call-arg]
-                          _chunks(n))
+    grow_max = float(grow.max(initial=0.0))
+    none_i, none_s = np.zeros(1, dtype=np.int64), np.zeros((0, 3))
+    counts = _pair_pass(*cells, grow, float(cutoff), grow_max, capacity,  # type: ignore[call-arg]
+                        _chunks(n), none_i, none_i, none_i, none_s, False)
     start = np.zeros(counts.size + 1, dtype=np.int64)
     np.cumsum(counts, out=start[1:])
     first = np.empty(start[-1], dtype=np.int64)
     second = np.empty(start[-1], dtype=np.int64)
     separation = np.empty((start[-1], 3))
-    _fill_pairs(*cells, grow, float(cutoff), reach, capacity, _chunks(n),  # type: ignore[call-arg]
-                start, first, second, separation)
+    _pair_pass(*cells, grow, float(cutoff), grow_max, capacity,  # type: ignore[call-arg]
+               _chunks(n), start, first, second, separation, True)
     return first, second, separation
 
 
@@ -210,19 +212,25 @@ def _run_capacity(reach: float, shape: IntArray, width: FloatArray, periodic) ->
 
 
 @nb.njit(cache=True)
-def _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size, periodic, a,
+def _separation(xa, ya, za, coords, b, sx, sy, sz):
+    """Vector from the image ``(sx, sy, sz)`` of row ``b`` to the point: differences first,
+    then the image, so minimum images round as ``scipy.spatial.cKDTree``'s do (contact
+    distances of a bed sit exactly on the pair distribution's bin edges)."""
+    return (xa - coords[b, 0]) - sx, (ya - coords[b, 1]) - sy, (za - coords[b, 2]) - sz
+
+
+@nb.njit(cache=True)
+def _pairs_of_row(coords, grow, cutoff, grow_max, cell_start, shape, width, size, periodic, a,
                   runs, order, start, first, second, separation, fill):
     """Pairs of row ``a`` with later rows (or images); counted, or written from ``start``."""
     xa, ya, za = coords[a, 0], coords[a, 1], coords[a, 2]
-    n_runs = _runs(xa, ya, za, reach - (reach - cutoff) * 0.5 + grow[a], cell_start, shape,
-                   width, size, periodic, a, runs)
+    n_runs = _runs(xa, ya, za, cutoff + grow[a] + grow_max, cell_start, shape, width, size,
+                   periodic, a, runs)
     count = 0
     for k in range(n_runs):
         sx, sy, sz = runs[k, 2], runs[k, 3], runs[k, 4]
         for b in range(int(runs[k, 0]), int(runs[k, 1])):
-            ex = (xa - coords[b, 0]) - sx
-            ey = (ya - coords[b, 1]) - sy
-            ez = (za - coords[b, 2]) - sz
+            ex, ey, ez = _separation(xa, ya, za, coords, b, sx, sy, sz)
             pair_reach = cutoff + grow[a] + grow[b]
             if ex * ex + ey * ey + ez * ez > pair_reach * pair_reach:
                 continue
@@ -240,30 +248,18 @@ def _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size, p
 
 
 @nb.njit(cache=True, parallel=True)
-def _count_pairs(coords, order, cell_start, shape, width, size, periodic, grow, cutoff, reach,
-                 capacity, chunks):
+def _pair_pass(coords, order, cell_start, shape, width, size, periodic, grow, cutoff, grow_max,
+               capacity, chunks, start, first, second, separation, fill):
+    """Pairs of every row: counted (``fill`` False), or written from ``start[row]``."""
     n = coords.shape[0]
     counts = np.zeros(n, dtype=np.int64)
-    dummy_i = np.zeros(0, dtype=np.int64)
-    dummy_s = np.zeros((0, 3))
     for chunk in nb.prange(chunks):
         runs = np.empty((capacity, 5))
         for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
-            counts[a] = _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size,
-                                      periodic, a, runs, order, 0, dummy_i, dummy_i, dummy_s,
-                                      False)
+            counts[a] = _pairs_of_row(coords, grow, cutoff, grow_max, cell_start, shape, width,
+                                      size, periodic, a, runs, order, start[a] if fill else 0,
+                                      first, second, separation, fill)
     return counts
-
-
-@nb.njit(cache=True, parallel=True)
-def _fill_pairs(coords, order, cell_start, shape, width, size, periodic, grow, cutoff, reach,
-                capacity, chunks, start, first, second, separation):
-    n = coords.shape[0]
-    for chunk in nb.prange(chunks):
-        runs = np.empty((capacity, 5))
-        for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
-            _pairs_of_row(coords, grow, cutoff, reach, cell_start, shape, width, size, periodic,
-                          a, runs, order, start[a], first, second, separation, True)
 
 
 def pair_histogram(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_],
@@ -273,7 +269,8 @@ def pair_histogram(center: FloatArray, box: FloatArray, periodic: NDArray[np.boo
     Bin ``b`` holds distances in ``[b dr, (b + 1) dr)``; every pair counts in
     both orders, once per periodic image within reach (a centre's own images
     included, itself not). Returns an ``(n_keys, n_keys, n_bins)`` array of
-    integers, ``n_bins = ceil(r_max / dr)`` rounded as the caller's bins.
+    integers, ``n_bins = floor(r_max / dr)`` (to within 1e-9 of a bin, as
+    :func:`rvegen.analysis` makes its edges).
     """
     center = np.ascontiguousarray(np.asarray(center, dtype=np.float64).reshape(-1, 3))
     n_bins = max(int(math.floor(r_max / dr + 1e-9)), 0)
@@ -306,9 +303,7 @@ def _histogram(coords, order, cell_start, shape, width, size, periodic, key, n_k
             for k in range(n_runs):
                 sx, sy, sz = runs[k, 2], runs[k, 3], runs[k, 4]
                 for b in range(int(runs[k, 0]), int(runs[k, 1])):
-                    ex = (xa - coords[b, 0]) - sx
-                    ey = (ya - coords[b, 1]) - sy
-                    ez = (za - coords[b, 2]) - sz
+                    ex, ey, ez = _separation(xa, ya, za, coords, b, sx, sy, sz)
                     d2 = ex * ex + ey * ey + ez * ez
                     if d2 >= r2:
                         continue
