@@ -19,16 +19,12 @@ from rvegen.optimize.solver import Options, optimise, to_packing
 from rvegen.orientation import OrientationLaw, draw_rotations, orientation_tensor
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 from rvegen.verify import certify_bodies
+from tests.optimize.support import bodies_to_pack
 
 
 def _run(kind, dims, **options):
-    bodies = Bodies.build(np.asarray(kind), np.asarray(dims, dtype=float), 0.1)
-    phase = np.zeros(bodies.n, dtype=np.int64)
     periodic = options.get("periodic", (False, False, False))
-
-    def certify(layout):
-        c = certify_bodies(to_packing(bodies, layout, phase, ["all"], periodic=periodic))
-        return c.ok, "; ".join(c.failures)
+    bodies, phase, certify = bodies_to_pack(kind, dims, periodic)
 
     opts = Options(**{"starts": 2, "time_limit": 3600.0, "seed": 1, **options})  # never the limit
     result = optimise(bodies, opts, certify)

@@ -3,24 +3,18 @@
 import numpy as np
 import pytest
 
-from rvegen.optimize.model import Bodies
 from rvegen.optimize.solver import Options, optimise, perturb, to_packing
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
 from rvegen.scene import SceneError, parse_scene
 from rvegen.verify import certify_bodies
+from tests.optimize.support import bodies_to_pack
 
 #: long enough never to cut a run here (these take seconds), so no verdict depends on speed
 HOUR = 3600.0
 
 
 def solve(kind, dims, **options):
-    bodies = Bodies.build(np.array(kind), np.array(dims, dtype=float), 0.1)
-    phase = np.zeros(bodies.n, dtype=np.int64)
-    periodic = options.get("periodic", (False, False, False))
-
-    def certify(layout):
-        c = certify_bodies(to_packing(bodies, layout, phase, ["all"], periodic=periodic))
-        return c.ok, "; ".join(c.failures)
+    bodies, _, certify = bodies_to_pack(kind, dims, options.get("periodic", (False,) * 3))
 
     defaults = dict(starts=1, seed=0, time_limit=HOUR)
     defaults.update(options)

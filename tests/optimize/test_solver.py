@@ -10,15 +10,11 @@ from rvegen.optimize.solver import Layout, Options, optimise, to_packing
 from rvegen.optimize.starts import Start, ordered_starts, random_start
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
 from rvegen.verify import certify_bodies
+from tests.optimize.support import bodies_to_pack
 
 
 def run(kind, dims, **options):
-    bodies = Bodies.build(np.array(kind), np.array(dims, dtype=float), 0.1)
-    phase = np.zeros(bodies.n, dtype=np.int64)
-
-    def certify(layout):
-        c = certify_bodies(to_packing(bodies, layout, phase, ["all"]))
-        return c.ok, "; ".join(c.failures)
+    bodies, phase, certify = bodies_to_pack(kind, dims)
 
     # no time limit in effect (a run ends when its starts are done), so that what a test
     # asserts never depends on the machine's speed
