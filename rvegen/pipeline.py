@@ -229,7 +229,13 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
                                          certificate.details.get("phase_volume_errors")}
             box_volume = float(np.prod(np.diff(np.array(report["box"]), axis=0)))
             volumes = dict(certificate.details.get("phase_volumes") or {})  # type: ignore[call-overload]
-            report["volume_fraction"]["meshed"] = 1.0 - volumes.get("0", 0.0) / box_volume
+            names = report.get("phase_names") or []
+            shells = {str(p) for p, name in enumerate(names) if name.endswith(" interphase")}
+            report["volume_fraction"]["meshed"] = sum(
+                v for k, v in volumes.items() if k != "0" and k not in shells) / box_volume
+            if shells:
+                report["volume_fraction"]["interphase_meshed"] = sum(
+                    volumes.get(k, 0.0) for k in shells) / box_volume
             report["timings"]["check"] = time.perf_counter() - clock
         report["files"] = sorted(p.name for p in paths.values())
         report["seconds"] = time.perf_counter() - started

@@ -453,6 +453,8 @@ def parse_scene(raw: dict[str, Any], source: Path | None = None) -> Scene:
                          f"a margin below half the container height ({container.size[2] / 2:g})",
                          analysis.core_margin)
     mesh = parse_mesh(raw["mesh"]) if "mesh" in raw else None
+    if mesh is not None:  # a per-population interphase names populations of this scene
+        mesh.interphase_thickness([pop.name for pop in populations])
     if "report" in raw:
         _Table(raw["report"], "report").finish()  # an empty table: make the report
     limits = parse_limits(raw.get("limits", {}))

@@ -572,6 +572,14 @@ def separations(packing: Packing, first: IntArray, second: IntArray, good: float
     ``restarts`` random restarts and (``polish``) a Nelder-Mead search follow
     for pairs still below ``good``.
     """
+    return separating_directions(packing, first, second, good, restarts, polish)[0]
+
+
+def separating_directions(packing: Packing, first: IntArray, second: IntArray,
+                          good: float = np.inf, restarts: int = 12, polish: bool = True
+                          ) -> tuple[FloatArray, FloatArray]:
+    """:func:`separations` and the unit directions ``n`` that attain them: ``first`` lies in
+    ``x . n <= h`` and ``second`` in ``x . n >= h + value`` for some ``h``."""
     sep = packing.center[second] - packing.center[first]
     norm = np.linalg.norm(sep, axis=1)
     n = np.where(norm[:, None] > 1e-300, sep / np.maximum(norm, 1e-300)[:, None], [0.0, 0.0, 1.0])
@@ -587,5 +595,7 @@ def separations(packing: Packing, first: IntArray, second: IntArray, good: float
         better = tv > value[bad]
         value[bad[better]], n[bad[better]] = tv[better], trial[better]
     for k in np.flatnonzero(value < good) if polish else ():
-        value[k], n[k] = _polish(packing, int(first[k]), int(second[k]), n[k])
-    return value
+        polished, direction = _polish(packing, int(first[k]), int(second[k]), n[k])
+        if polished > value[k]:
+            value[k], n[k] = polished, direction
+    return value, n

@@ -24,15 +24,17 @@ each only in the way the ``[mesh]`` table asks, and every change is reported:
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.errors import InputError
+from rvegen.mesh.interphase import Shell, build_shells, offset_dims, shell_report, shell_rims
 from rvegen.mesh.spec import MeshSpec
 from rvegen.neighbours import neighbour_pairs
-from rvegen.packing import TRUNCATED_CONE, Packing
+from rvegen.packing import SPHERE, TRUNCATED_CONE, Packing
 from rvegen.shapes import bounding_radius, inradius, support
 
 __all__ = ["Neck", "Prepared", "prepare"]
@@ -74,6 +76,8 @@ class Prepared:
     floor_discs: list[int] = field(default_factory=list)
     contact_pairs: NDArray[np.int64] = field(default_factory=lambda: np.zeros((0, 2), np.int64))
     report: dict[str, object] = field(default_factory=dict)
+    #: the interphase shell of each inclusion that has one (``mesh.interphase``), by body row
+    shells: dict[int, Shell] = field(default_factory=dict)
 
 
 def _contact_pairs(packing: Packing, tolerance: float) -> tuple[NDArray[np.int64], NDArray]:
@@ -227,22 +231,136 @@ def _best_offset(lo, hi, scale, plane0, length, span, tolerance, rank: int = 0) 
     failed with the best one), each at least a twelfth of ``span`` from those
     ranked before it.
     """
+    chosen = _ranked_offsets(lo, hi, scale, plane0, length, span, tolerance, rank + 1,
+                             stay=rank == 0)
+    return chosen[min(rank, len(chosen) - 1)][1]
+
+
+def _ranked_offsets(lo, hi, scale, plane0, length, span, tolerance, most: int,
+                    stay: bool = True) -> list[tuple[tuple[int, float], float]]:
+    """Up to ``most`` offsets of a periodic plane, best first, as ``(key, offset)``: the key
+    counts the tangent bodies and then their least clearance (negated). With ``stay``, an
+    offset 0 that clears every body by :data:`_GOOD_CLEARANCE` comes alone."""
     ranked = []
     for offset in span * np.arange(_OFFSETS) / _OFFSETS:
         ratio = _clearance(lo, hi, plane0 + offset, length) / scale
         key = (int(np.sum(ratio < tolerance)), -float(ratio.min(initial=np.inf)))
         ranked.append((key, float(offset)))
-        if rank == 0 and offset == 0.0 and key[0] == 0 and (
+        if stay and offset == 0.0 and key[0] == 0 and (
                 tolerance <= 0.0 or -key[1] >= _GOOD_CLEARANCE):
-            return 0.0
+            return [(key, 0.0)]
     ranked.sort()
-    chosen: list[float] = []
-    for _, offset in ranked:
-        if all(abs(offset - c) >= span / 12.0 for c in chosen):
-            chosen.append(offset)
-        if len(chosen) > rank:
+    chosen: list[tuple[tuple[int, float], float]] = []
+    for key, offset in ranked:
+        if all(abs(offset - c) >= span / 12.0 for _, c in chosen):
+            chosen.append((key, offset))
+        if len(chosen) >= most:
             break
-    return chosen[min(rank, len(chosen) - 1)]
+    return chosen
+
+
+#: offsets per periodic axis whose combinations are ranked by their edges and corners
+_EDGE_CANDIDATES = 6
+#: a sphere grazes an edge or a corner when it comes within this many face tolerances of
+#: tangent to it (0.027 r from tangent to a y-z edge still made an element of SICN 0.000)
+_EDGE_FACTOR = 2.5
+
+
+def _round_bodies(bodies: Packing, outer: Packing | None) -> tuple[NDArray, NDArray, NDArray]:
+    """Centres, radii and size scales of the spheres (and the spheres of interphases)."""
+    keep = bodies.kind == SPHERE
+    centre, radius, scale = bodies.center[keep], bodies.dims[keep, 0], bodies.dims[keep, 0]
+    if outer is not None:
+        grown = keep & (outer.dims[:, 0] != bodies.dims[:, 0])
+        centre = np.r_[centre, outer.center[grown]]
+        radius = np.r_[radius, outer.dims[grown, 0]]
+        scale = np.r_[scale, bodies.dims[grown, 0]]
+    return centre, radius, scale
+
+
+def _edge_clearance(centre: NDArray, radius: NDArray, scale: NDArray, planes: list[list[float]],
+                    lengths: list[float | None]) -> float:
+    """How near the spheres come to being tangent to an edge or a corner of the cuts: the
+    least ``|distance - radius| / scale`` over every edge and corner line.
+
+    ``planes[axis]`` are the cut planes on that axis (one on a periodic axis, whose
+    ``lengths`` entry is its period; two otherwise)."""
+    least = np.inf
+    offsets = []
+    for axis in range(3):
+        rows = []
+        for plane in planes[axis]:
+            delta = centre[:, axis] - plane
+            period = lengths[axis]
+            if period is not None:
+                delta = _wrap(delta, period)
+            rows.append(delta)
+        offsets.append(rows)
+    ratios = []
+    for a, b in ((0, 1), (0, 2), (1, 2)):
+        for da in offsets[a]:
+            for db in offsets[b]:
+                ratios.append(np.abs(np.hypot(da, db) - radius) / scale)
+    for dx in offsets[0]:
+        for dy in offsets[1]:
+            for dz in offsets[2]:
+                ratios.append(np.abs(np.sqrt(dx * dx + dy * dy + dz * dz) - radius) / scale)
+    if ratios and len(centre):
+        least = float(np.min(ratios))
+    return least
+
+
+def _choose_windows(candidates: dict[int, list[tuple[tuple[int, float], float]]],
+                    round_bodies: tuple[NDArray, NDArray, NDArray], box: NDArray,
+                    periodic: NDArray, tolerance: float, rank: int) -> dict[int, float]:
+    """The offsets of the periodic windows: each axis's best, unless a sphere is then
+    tangent to an edge or a corner where two or three cuts meet.
+
+    The axes are ranked one by one by their faces (:func:`_ranked_offsets`); a sphere
+    can clear every face and still graze the line where two of them meet (seed 3 of
+    the interphase study: a sphere 0.0015 r from tangent to an x-z edge, meshed with
+    elements of SICN 0.002 there). When a sphere comes within :data:`_EDGE_FACTOR` face
+    tolerances of tangent to an edge or corner, the combinations of each axis's best
+    offsets are ranked by their worst face and their worst edge or corner together.
+    """
+    axes = sorted(candidates)
+    first = {axis: candidates[axis][min(rank, len(candidates[axis]) - 1)][1] for axis in axes}
+    centre, radius, scale = round_bodies
+    if len(axes) < 2 or not len(centre) or tolerance <= 0.0:
+        return first
+    length = box[1] - box[0]
+    lengths = [float(length[a]) if periodic[a] else None for a in range(3)]
+
+    def planes(combo: dict[int, float]) -> list[list[float]]:
+        return [[float(box[0, a] + combo[a])] if a in combo else [float(box[0, a]), float(box[1, a])]
+                for a in range(3)]
+
+    def score(combo: dict[int, float], keys: list[tuple[int, float]]) -> tuple[int, float]:
+        edge = _edge_clearance(centre, radius, scale, planes(combo), lengths)
+        faces = min(-k[1] for k in keys)
+        tangent = sum(k[0] for k in keys) + int(edge < _EDGE_FACTOR * tolerance)
+        return tangent, -min(faces, edge)
+
+    if rank == 0:
+        edge = _edge_clearance(centre, radius, scale, planes(first), lengths)
+        if edge >= _EDGE_FACTOR * tolerance:  # no sphere grazes an edge or a corner
+            return first
+    ranked = []
+    for choice in itertools.product(*(candidates[a][:_EDGE_CANDIDATES] for a in axes)):
+        combo = {a: offset for a, (_, offset) in zip(axes, choice)}
+        ranked.append((score(combo, [key for key, _ in choice]), combo))
+    ranked.sort(key=lambda item: item[0])
+    return ranked[min(rank, len(ranked) - 1)][1]
+
+
+def _circle_extents(circles: list[tuple[NDArray, NDArray, float]], axis: int
+                    ) -> tuple[NDArray, NDArray]:
+    """Extent along ``axis`` of circles given as ``(centre, normal, radius)``."""
+    if not circles:
+        return np.zeros(0), np.zeros(0)
+    centre = np.array([c[axis] for c, _, _ in circles])
+    half = np.array([r * np.sqrt(max(0.0, 1.0 - n[axis] ** 2)) for _, n, r in circles])
+    return centre - half, centre + half
 
 
 def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
@@ -255,14 +373,23 @@ def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
 
 
 def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
-               necks: list[Neck], rank: int = 0, on_floor: NDArray | None = None) -> NDArray:
-    """Offset periodic windows and move the floor and top planes away from tangencies."""
+               necks: list[Neck], rank: int = 0, on_floor: NDArray | None = None,
+               outer: Packing | None = None,
+               rims: list[tuple[NDArray, NDArray, float]] | None = None) -> NDArray:
+    """Offset periodic windows and move the floor and top planes away from tangencies.
+
+    ``outer`` holds the interphases' outer bodies (a row per body): their surfaces keep
+    clear of the cuts as the bodies' own do, and so do ``rims``, the circles where two
+    interphases meet (``(centre, normal, radius)``, :func:`shell_rims`), as neck rims do.
+    """
     box = box.copy()
     scale = inradius(bodies)
     r_min = float(scale.min(initial=1.0))
     tol = spec.face_tolerance
     moved: dict[str, float] = {}
     neck_scale = np.array([n.radius / spec.neck_radius for n in necks])
+    rims = rims or []
+    rim_scale = np.array([radius for _, _, radius in rims])
     # with gaps, the film of matrix between a body and a plane that moves away from it: a
     # tenth of the body's size, and a quarter of the element size (a film 0.1 r thick under
     # elements of size r still held flat ones: SICN 0.05, seed 225 of the study). Otherwise
@@ -272,20 +399,42 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
     if spec.contacts == "gap" and tol > 0.0:
         band = np.maximum(band, np.maximum(_GOOD_CLEARANCE * scale,
                                            _FILM * spec.element_size(r_min)))
+    if outer is not None:
+        scale, band = np.r_[scale, scale], np.r_[band, band]
+    candidates: dict[int, list[tuple[tuple[int, float], float]]] = {}
+    for axis in (int(a) for a in np.flatnonzero(bodies.periodic)):
+        lo, hi = _extents(bodies, axis)
+        if outer is not None:
+            outer_lo, outer_hi = _extents(outer, axis)
+            lo, hi = np.r_[lo, outer_lo], np.r_[hi, outer_hi]
+        rim_lo, rim_hi = _rim_extents(necks, axis)
+        shell_lo, shell_hi = _circle_extents(rims, axis)
+        args = (np.r_[lo, rim_lo, shell_lo], np.r_[hi, rim_hi, shell_hi],
+                np.r_[scale, neck_scale, rim_scale], box[0, axis],
+                float(box[1, axis] - box[0, axis]), r_min, tol)
+        ranked = _ranked_offsets(*args, max(rank + 1, _EDGE_CANDIDATES), stay=False)
+        if rank == 0:  # a window that clears every face stays put, unless an edge is grazed
+            kept = _ranked_offsets(*args, 1, stay=True)
+            if kept[0][1] == 0.0 and kept != ranked[:1]:
+                ranked = kept + [c for c in ranked if c[1] >= r_min / 12.0][:_EDGE_CANDIDATES - 1]
+        candidates[axis] = ranked
+    offsets = _choose_windows(candidates, _round_bodies(bodies, outer), box, bodies.periodic,
+                              tol, rank)
     for axis in range(3):
         lo, hi = _extents(bodies, axis)
-        length = float(box[1, axis] - box[0, axis])
+        if outer is not None:
+            outer_lo, outer_hi = _extents(outer, axis)
+            lo, hi = np.r_[lo, outer_lo], np.r_[hi, outer_hi]
         if bodies.periodic[axis]:
-            rim_lo, rim_hi = _rim_extents(necks, axis)
-            offset = _best_offset(np.r_[lo, rim_lo], np.r_[hi, rim_hi], np.r_[scale, neck_scale],
-                                  box[0, axis], length, r_min, tol, rank)
+            offset = offsets[axis]
             box[:, axis] += offset
             moved["xyz"[axis] + "_window_offset"] = offset
             continue
         floor = lo - box[0, axis]
         pinned = False
         if axis == 2 and on_floor is not None:
-            floor = np.where(on_floor, np.inf, floor)
+            floor = np.where(np.r_[on_floor, on_floor] if outer is not None else on_floor,
+                             np.inf, floor)
             # the floor cuts the spheres that rest on it in their discs: moving it would
             # leave each a thin film of matrix instead (seed 220 of the robustness study:
             # one sphere 0.012 above the floor moved it, 44 floor spheres were shrunk off
@@ -464,7 +613,11 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     on_floor = None
     if spec.contacts == "neck":
         on_floor, necks = _settle_on_floor(bodies, packing.box, spec, necks, report)
-    box = _move_cuts(bodies, packing.box, spec, report, necks, attempt, on_floor)
+    thickness = (spec.interphase_thickness(list(packing.population_names))
+                 if spec.interphase is not None else None)
+    outer = _outer_bodies(bodies, thickness) if thickness else None
+    rims = shell_rims(bodies, build_shells(bodies, thickness)[0]) if thickness else []
+    box = _move_cuts(bodies, packing.box, spec, report, necks, attempt, on_floor, outer, rims)
     necks = _resize_tangent_necks(necks, bodies, box, spec, report)
     floor_discs: list[int] = []
     if on_floor is not None:
@@ -474,7 +627,40 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     necks = _refit_necks(necks, bodies, set(shrunk), report)
     report["n_necks"] = len(necks)
     report["floor_discs"] = len(floor_discs)
-    return Prepared(bodies, box, necks, floor_discs, pairs, report)
+    shells: dict[int, Shell] = {}
+    if thickness and any(thickness):
+        _refuse_touching_shells(bodies, pairs, spec, thickness)
+        shells, interphase = build_shells(bodies, thickness)
+        interphase["volumes"] = shell_report(bodies, shells)
+        report["interphase"] = interphase
+    return Prepared(bodies, box, necks, floor_discs, pairs, report, shells)
+
+
+def _outer_bodies(bodies: Packing, thickness: list[float]) -> Packing:
+    """The bodies with each interphase's outer dimensions (the others as they are)."""
+    dims = bodies.dims.copy()
+    for k in range(bodies.n):
+        t = thickness[int(bodies.phase[k])] if int(bodies.phase[k]) < len(thickness) else 0.0
+        if t > 0.0:
+            dims[k] = offset_dims(int(bodies.kind[k]), dims[k], t)
+    return Packing(bodies.box, bodies.periodic, bodies.kind, bodies.center, bodies.rotation,
+                   dims, bodies.phase, list(bodies.population_names))
+
+
+def _refuse_touching_shells(bodies: Packing, pairs: NDArray[np.int64], spec: MeshSpec,
+                            thickness: list[float]) -> None:
+    """Touching spheres leave their interphases no room between them: say what to set."""
+    if spec.contacts is not None or not len(pairs) or not bodies.is_spheres:
+        return
+    has = np.array([thickness[int(p)] > 0.0 if int(p) < len(thickness) else False
+                    for p in bodies.phase])
+    touching = pairs[has[pairs[:, 0]] | has[pairs[:, 1]]]
+    if len(touching):
+        shown = ", ".join(f"{i}-{j}" for i, j in touching[:8])
+        raise InputError(f"mesh.interphase: {len(touching)} particle pair(s) touch or nearly "
+                         f"touch (within contact_tolerance {spec.contact_tolerance:g} of the "
+                         f"smaller radius; first: {shown}), and an interphase between them "
+                         "would be a film of zero thickness: set mesh.contacts = \"gap\"")
 
 
 def _refit_necks(necks: list[Neck], bodies: Packing, shrunk: set[int],
@@ -540,6 +726,44 @@ def analytic_phase_volumes(prepared: Prepared) -> dict[str, float] | None:
     out: dict[str, float] = {}
     for phase in np.unique(bodies.phase):
         out[str(int(phase) + 1)] = float(volume[bodies.phase == phase].sum())
+    if prepared.shells:
+        shells = _analytic_shell_volumes(prepared)
+        if shells is None:
+            return None
+        populations = len(bodies.population_names) or int(bodies.phase.max()) + 1
+        for k, value in shells.items():
+            key = str(populations + 1 + int(bodies.phase[k]))
+            out[key] = out.get(key, 0.0) + value
     total = float(np.prod(prepared.box[1] - prepared.box[0]))
     out["0"] = total - sum(out.values())
+    return out
+
+
+def _analytic_shell_volumes(prepared: Prepared) -> dict[int, float] | None:
+    """Each sphere's interphase volume inside the box, from formulas; None where a formula
+    does not reach (two caps of one shell that meet, or a cut shell that a z plane cuts too).
+
+    A shell is its outer ball less the caps beyond its planes, less its inclusion. The
+    planes separate the inclusions, so no cap reaches into the shell's own inclusion.
+    """
+    from rvegen.analysis import sphere_volume_in_slab
+    from rvegen.mesh.interphase import sphere_shell_volume
+
+    bodies = prepared.bodies
+    z0, z1 = float(prepared.box[0, 2]), float(prepared.box[1, 2])
+    out: dict[int, float] = {}
+    for k, shell in prepared.shells.items():
+        r, big, centre = float(bodies.dims[k, 0]), float(shell.dims[0]), bodies.center[k]
+        whole = sphere_shell_volume(bodies, k, shell)
+        if whole is None:
+            return None
+        crosses = not bodies.periodic[2] and (centre[2] - big < z0 or centre[2] + big > z1)
+        if crosses and (shell.planes or shell.holes):
+            return None
+        if crosses:
+            z = np.array([centre[2]])
+            out[k] = float(sphere_volume_in_slab(z, np.array([big]), z0, z1)[0]
+                           - sphere_volume_in_slab(z, np.array([r]), z0, z1)[0])
+        else:
+            out[k] = whole
     return out

@@ -72,14 +72,25 @@ def _elements(gmsh: Any, dim: int, tag: int, types: dict) -> tuple[str, NDArray,
 
 
 def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[int, int],
-            face_surfaces: dict[str, list[int]]) -> Extracted:
-    """Collect nodes and elements of every volume and surface of the current model."""
+            face_surfaces: dict[str, list[int]], shells: set[int] | None = None) -> Extracted:
+    """Collect nodes and elements of every volume and surface of the current model.
+
+    ``shells`` are the interphase volumes: their cells carry the particle they
+    surround; on the surfaces they count as matrix (``particle`` and
+    ``other_particle`` -1), so that a particle's triangles still close around it.
+    """
+    shells = shells or set()
+
+    def body(volume: int) -> int:  # the orientation's owner: particle, -1 matrix, -2 - k shell of k
+        particle = volume_particle.get(int(volume), -1)
+        return -2 - particle if int(volume) in shells and particle >= 0 else particle
+
     node_tags, coords, _ = gmsh.model.mesh.getNodes()
     node_tags = np.asarray(node_tags, dtype=np.int64)
     index = np.full(int(node_tags.max(initial=0)) + 1, -1, dtype=np.int64)
     index[node_tags] = np.arange(node_tags.size)
     points = np.asarray(coords).reshape(-1, 3)
-    blocks, tags, phases, particles, volume_type = [], [], [], [], "tetra"
+    blocks, tags, phases, particles, bodies, volume_type = [], [], [], [], [], "tetra"
     for volume in sorted(volume_particle):
         name, cells, etags = _elements(gmsh, 3, volume, _VOLUME_TYPES)
         if not name:
@@ -89,6 +100,7 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
         tags.append(etags)
         phases.append(np.full(len(etags), phase_of_volume[volume], dtype=np.int64))
         particles.append(np.full(len(etags), volume_particle[volume], dtype=np.int64))
+        bodies.append(np.full(len(etags), body(volume), dtype=np.int64))
     face_of = {s: k for k, name in enumerate(("xmin", "xmax", "ymin", "ymax", "zmin", "zmax"))
                for s in face_surfaces.get(name, [])}
     sblocks, sparticle, sphase, sother, sface, stags = [], [], [], [], [], []
@@ -99,7 +111,7 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
             continue
         surface_type = name
         up, _ = gmsh.model.getAdjacencies(2, surface)
-        owners = sorted((volume_particle.get(int(v), -1) for v in up), reverse=True)
+        owners = sorted((body(v) for v in up), reverse=True)
         owners += [-1] * (2 - len(owners))
         phase = max((phase_of_volume.get(int(v), 0) for v in up), default=0)
         sblocks.append(index[cells])
@@ -118,12 +130,13 @@ def extract(gmsh: Any, volume_particle: dict[int, int], phase_of_volume: dict[in
     volume_cells, surface_cells = renumber[volume_cells], renumber[surface_cells]
     particle = cat(particles)
     surface_particle = cat(sparticle)
-    surface_cells = orient_outward(points[used], volume_cells, particle, surface_cells,
+    surface_cells = orient_outward(points[used], volume_cells, cat(bodies), surface_cells,
                                    surface_particle)
+    surface_other = cat(sother)
     return Extracted(points[used], node_tags[used], volume_type, volume_cells,
                      cat(tags), cat(phases), particle, surface_type,
-                     surface_cells, surface_particle, cat(sphase), cat(sother),
-                     cat(sface), cat(stags))
+                     surface_cells, np.maximum(surface_particle, -1), cat(sphase),
+                     np.maximum(surface_other, -1), cat(sface), cat(stags))
 
 
 #: tet corners of each face and the corner opposite it

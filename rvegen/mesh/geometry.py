@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from rvegen.mesh.effects import Prepared
 from rvegen.mesh.poles import pole_frames
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
-from rvegen.shapes import bounding_radius
+from rvegen.shapes import body_bounding_radius, bounding_radius
 
 __all__ = ["Model", "build_model", "FACE_NAMES"]
 
@@ -41,6 +41,10 @@ class Model:
     periodic_pairs: dict[int, list[tuple[int, int]]] = field(default_factory=dict)
     cad_volume: dict[int, float] = field(default_factory=dict)
     n_images: int = 0
+    #: volumes of interphase shells (``volume_particle`` gives the inclusion they surround)
+    volume_shell: set[int] = field(default_factory=set)
+    #: bodies in the packing: while the model is built, a shell of body k is ``n_bodies + k``
+    n_bodies: int = 0
 
 
 def _rotation_axis_angle(matrix: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
@@ -131,7 +135,8 @@ BATCH = 100
 def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int]], dict[int, int]]:
     """Every particle's solid (its pieces, when it crosses the box) in the current model.
 
-    Each boolean gmsh runs costs time in proportion to the entities already in
+    An interphase shell is a solid of its own, owned by ``n + k`` for body ``k``
+    (``n`` bodies). Each boolean gmsh runs costs time in proportion to the entities already in
     the model (900 neck-cut spheres built in one model: 6 ms each for the first
     hundred, 38 ms for the ninth). The particles are therefore built
     :data:`BATCH` at a time in a scratch model, written as BREP and read into
@@ -143,6 +148,11 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
         cuts.setdefault(neck.first, []).append((neck.plane, neck.axis))
         cuts.setdefault(neck.second, []).append((neck.plane + neck.shift, -neck.axis))
     reach = bounding_radius(bodies)
+    if prepared.shells:
+        outer = bodies.dims.copy()
+        for k, shell in prepared.shells.items():
+            outer[k] = shell.dims
+        reach = np.maximum(reach, body_bounding_radius(bodies.kind, outer))
     frames = pole_frames(prepared)
     main = gmsh.model.getCurrent()
     tools: list[tuple[int, int]] = []
@@ -162,11 +172,16 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
                               bodies.dims[k], frames[k])
                 base = _with_necks(occ, base, bodies.center[k], float(bodies.dims[k, 0]),
                                    cuts.get(k, []))
+                solids, codes = [base], [k]
+                if k in prepared.shells:
+                    solids.append(_shell_solid(occ, prepared, k, base, frames[k], float(reach[k])))
+                    codes.append(bodies.n + k)
                 if len(shifts) == 1 and not np.any(shifts[0]) and _inside(lo, hi, prepared.box):
-                    pieces = [base]
+                    made += list(zip(solids, codes))
                 else:
-                    pieces = _periodic_pieces(occ, base, shifts, prepared.box, bodies.periodic)
-                made += [(tag, k) for tag in pieces]
+                    for tag, which in _periodic_pieces(occ, solids, shifts, prepared.box,
+                                                       bodies.periodic):
+                        made.append((tag, codes[which]))
             occ.synchronize()
             boxes = _bounding_boxes(gmsh, [t for t, _ in made])
             path = os.path.join(scratch, f"batch{start}.brep")
@@ -181,6 +196,35 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
     return tools, owner
 
 
+def _shell_solid(occ: Any, prepared: Prepared, k: int, inclusion: int, frame: Any,
+                 reach: float) -> int:
+    """The interphase of body ``k``: its outer body cut on the planes of its neighbours, less
+    the inclusion, sharing the inclusion's surface (one fragment makes it once for both)."""
+    bodies = prepared.bodies
+    shell = prepared.shells[k]
+    outer = _solid(occ, int(bodies.kind[k]), bodies.center[k], bodies.rotation[k], shell.dims,
+                   frame)
+    planes = [(p, n) for p, n in shell.planes
+              if float(np.dot(p - bodies.center[k], n)) < reach]  # the others cut nothing
+    outer = _with_necks(occ, outer, bodies.center[k], reach, planes)
+    if shell.holes:  # neighbouring inclusions without a shell of their own that it reaches
+        tools = [(3, _solid(occ, int(bodies.kind[j]), centre, bodies.rotation[j], bodies.dims[j]))
+                 for j, centre in shell.holes]
+        cut, _ = occ.cut([(3, outer)], tools)
+        if len(cut) != 1:
+            raise RuntimeError(f"the interphase of particle {k} less the particles "
+                               f"{[j for j, _ in shell.holes]} gave {len(cut)} solids")
+        outer = cut[0][1]
+    _, children = occ.fragment([(3, outer)], [(3, inclusion)])
+    inner = [t for d, t in children[1] if d == 3]
+    rest = [t for d, t in children[0] if d == 3 and t not in inner]
+    if inner != [inclusion] or len(rest) != 1:
+        raise RuntimeError(f"the interphase of particle {k} (cut on the planes of particles "
+                           f"{sorted(set(shell.neighbours))}) gave {len(rest)} shell solid(s) "
+                           f"and {len(inner)} inclusion solid(s)")
+    return rest[0]
+
+
 def _match_imported(gmsh: Any, imported: list[int], boxes: NDArray,
                     particles: list[int], owner: dict[int, int]) -> list[tuple[int, int]]:
     """Give each solid read back from a batch its particle."""
@@ -193,38 +237,41 @@ def _inside(lo: NDArray, hi: NDArray, box: NDArray) -> bool:
     return bool(np.all(lo > box[0]) and np.all(hi < box[1]))
 
 
-def _periodic_pieces(occ: Any, base: int, shifts: list[NDArray], box: NDArray,
-                     periodic: NDArray) -> list[int]:
-    """Split a body on the periodic planes once, and move each piece into the box.
+def _periodic_pieces(occ: Any, bases: list[int], shifts: list[NDArray], box: NDArray,
+                     periodic: NDArray) -> list[tuple[int, int]]:
+    """Split bodies on the periodic planes once, and move each piece into the box.
 
-    The body is fragmented with the periodic cells it reaches (the box moved by
-    whole periods; unbounded along closed axes), so the two pieces on either
+    The bodies (an inclusion and its interphase, which share a face) are
+    fragmented together with the periodic cells they reach (the box moved by
+    whole periods; unbounded along closed axes), so the pieces on either
     side of a plane share one cut face, computed once. Each piece then moves by
     the period that brings it into the box. The face where a body leaves the box
     and the face where its image enters are thus the same face moved by one
     period. (Cutting a body and, separately, its translated copy computes the
     cut curve twice: for an ellipsoid, a B-spline, OpenCASCADE gave faces up to
-    10 % apart in area, which no periodic matching can pair.)
+    10 % apart in area, which no periodic matching can pair.) Returns
+    ``(tag, index of its body in bases)`` for every piece.
     """
     cells = []
     for shift in shifts:
         lo, hi = box[0] - shift, box[1] - shift  # shifts are zero along closed axes
         cells.append((3, occ.addBox(*(float(v) for v in lo), *(float(v) for v in hi - lo))))
-    _, children = occ.fragment([(3, base)], cells)
-    pieces = [tag for _, tag in children[0]]
-    in_cells = [{tag for _, tag in child} for child in children[1:]]
-    leftovers = {tag for child in in_cells for tag in child} - set(pieces)
+    _, children = occ.fragment([(3, b) for b in bases], cells)
+    pieces = [(tag, which) for which, child in enumerate(children[:len(bases)])
+              for _, tag in child]
+    in_cells = [{tag for _, tag in child} for child in children[len(bases):]]
+    leftovers = {tag for child in in_cells for tag in child} - {tag for tag, _ in pieces}
     if leftovers:
         occ.remove([(3, t) for t in sorted(leftovers)], recursive=True)
     out = []
-    for tag in pieces:
+    for tag, which in pieces:
         cell = next((c for c, members in enumerate(in_cells) if tag in members), None)
         if cell is None:  # a sliver outside every cell the body reaches: nothing of it is in the box
             occ.remove([(3, tag)], recursive=True)
             continue
         if np.any(shifts[cell]):
             occ.translate([(3, tag)], *(float(v) for v in shifts[cell]))
-        out.append(tag)
+        out.append((tag, which))
     return out
 
 
@@ -310,7 +357,8 @@ def build_model(gmsh: Any, prepared: Prepared, model: Model | None = None) -> Mo
     # (gaps part them, necks share whole flat disks): they and the box only touch
     # on coincident faces, which OpenCASCADE's gluing mode joins without
     # intersecting every face with every other
-    if prepared.report.get("contacts") in ("gap", "neck"):
+    model.n_bodies = prepared.bodies.n
+    if prepared.report.get("contacts") in ("gap", "neck") and not prepared.shells:
         _build_glued(gmsh, prepared, tools, owner, model)
     else:
         box_tag = occ.addBox(*(float(v) for v in box[0]), *(float(v) for v in size))
@@ -327,6 +375,11 @@ def build_model(gmsh: Any, prepared: Prepared, model: Model | None = None) -> Mo
         for _, volume in gmsh.model.getEntities(3):
             model.volume_particle.setdefault(volume, -1)
             model.cad_volume[volume] = float(occ.getMass(3, volume))
+    n = prepared.bodies.n
+    for volume, code in list(model.volume_particle.items()):
+        if code >= n:  # an interphase shell, built as n + k
+            model.volume_particle[volume] = code - n
+            model.volume_shell.add(volume)
     model.face_surfaces = _faces(gmsh, box)
     model.periodic_pairs = _periodic_pairs(gmsh, model.face_surfaces, box, prepared.bodies.periodic)
     return model
@@ -541,20 +594,32 @@ def particles_of(gmsh: Any, model: Model, dim: int, tag: int) -> list[int]:
         if up == entities:
             break
         entities = up
-    return sorted({model.volume_particle.get(t, -1) for d, t in entities if d == 3} - {-1})
+    found = {model.volume_particle.get(t, -1) for d, t in entities if d == 3} - {-1}
+    n = model.n_bodies or (max(found, default=0) + 1)
+    return sorted({p - n if p >= n else p for p in found})
+
+
+def phase_labels(names: list[str], interphase: bool = False) -> list[str]:
+    """Phase names by phase index: the matrix, the populations, then (with interphases)
+    ``<population> interphase`` for each population, at ``P + 1 + k``."""
+    return ["matrix", *names, *([f"{name} interphase" for name in names] if interphase else [])]
 
 
 def add_physical_groups(gmsh: Any, model: Model, phase_of_particle: NDArray[np.int64],
                         names: list[str]) -> dict[int, int]:
-    """Volume groups per phase and surface groups per box face; returns phase per volume."""
+    """Volume groups per phase and surface groups per box face; returns phase per volume.
+
+    An interphase shell of population k has phase ``P + 1 + k`` (``P`` populations)."""
+    populations = len(names)
     phase_of_volume = {v: 0 if p < 0 else int(phase_of_particle[p]) + 1
+                       + (populations if v in model.volume_shell else 0)
                        for v, p in model.volume_particle.items()}
+    labels = phase_labels(names, bool(model.volume_shell))
     by_phase: dict[int, list[int]] = {}
     for volume, phase in phase_of_volume.items():
         by_phase.setdefault(phase, []).append(volume)
     for phase in sorted(by_phase):
-        name = "matrix" if phase == 0 else (names[phase - 1] if phase - 1 < len(names)
-                                            else f"phase {phase}")
+        name = labels[phase] if phase < len(labels) else f"phase {phase}"
         gmsh.model.addPhysicalGroup(3, sorted(by_phase[phase]), tag=phase + 1, name=name)
     for index, name in enumerate(FACE_NAMES):
         if model.face_surfaces.get(name):

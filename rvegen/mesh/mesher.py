@@ -19,9 +19,16 @@ from rvegen.errors import StageError
 from rvegen.mesh.convex import convex_surfaces
 from rvegen.mesh.effects import Prepared, prepare
 from rvegen.mesh.extract import Extracted, extract
-from rvegen.mesh.geometry import Model, add_physical_groups, build_model, particles_of, set_periodic
+from rvegen.mesh.geometry import (
+    Model,
+    add_physical_groups,
+    build_model,
+    particles_of,
+    phase_labels,
+    set_periodic,
+)
 from rvegen.mesh.session import gmsh_session
-from rvegen.mesh.sizing import contact_fields
+from rvegen.mesh.sizing import contact_fields, install_background, interphase_fields
 from rvegen.mesh.spec import ALGORITHMS, SURFACE_ALGORITHMS, MeshSpec
 from rvegen.packing import SPHERE, Packing
 from rvegen.shapes import inradius
@@ -40,6 +47,11 @@ class MeshResult:
     names: list[str]
     report: dict[str, Any] = field(default_factory=dict)
     msh: dict[str, bytes] = field(default_factory=dict)
+
+    @property
+    def phase_labels(self) -> list[str]:
+        """Phase names by phase index (``matrix``, populations, interphases)."""
+        return phase_labels(self.names, bool(self.prepared.shells))
 
 
 def _options(gmsh: Any, spec: MeshSpec, size: float, r_min: float) -> None:
@@ -138,12 +150,21 @@ _PERIODIC_FAILURE = re.compile(r"[Pp]eriodic|correspondant|counterpart|HXT 3D me
 
 
 def _warnings(prepared: Prepared, spec: MeshSpec, report: dict[str, Any]) -> list[str]:
-    """Point contacts left as they are: a documented limitation, named pair by pair."""
+    """Point contacts left as they are, and interphases meeting in thin wedges or films: the
+    documented limitations, named pair by pair."""
+    out = []
+    worst = report["quality"]["minSICN"]["min"]
+    interphase: dict[str, Any] = prepared.report.get("interphase") or {}  # type: ignore[assignment]
+    narrow = interphase.get("narrow_meetings") or []
+    if narrow:
+        out.append(f"{len(narrow)} pair(s) of interphases meet at a rim angle below 30 degrees "
+                   "or nearly touch, leaving a thin wedge or film of matrix between them: "
+                   f"{', '.join(narrow[:8])}{', ...' if len(narrow) > 8 else ''} (SICN min "
+                   f"{worst:.3f}; docs/interphase.md)")
     pairs = prepared.contact_pairs
     if spec.contacts is not None or not len(pairs) or not prepared.bodies.is_spheres:
-        return []
-    worst = report["quality"]["minSICN"]["min"]
-    return [f"{len(pairs)} particle pair(s) touch (within contact_tolerance "
+        return out
+    return out + [f"{len(pairs)} particle pair(s) touch (within contact_tolerance "
             f"{spec.contact_tolerance:g} of the smaller radius): {_pair_list(pairs)}"
             f"{', ...' if len(pairs) > 8 else ''}; point contacts are "
             f"meshed as they are, with flat elements there (SICN min {worst:.3f}); set "
@@ -204,9 +225,19 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         # surfaces: the small rim circles set the size of every sphere face they bound
         # (a bed of 60 spheres at h = r / 2: 382,000 elements, 64,000 so)
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", -3)
+    shell_fields: list[int] = []
+    if prepared.shells:
+        shell_fields, shell_size = interphase_fields(
+            gmsh, sorted(model.volume_shell), min(s.thickness for s in prepared.shells.values()),
+            size)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", min(shell_size, size * spec.min_size_ratio))
     if spec.contacts is not None and spec.contact_refinement < 1.0:
-        finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement)
-        gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio))
+        finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement,
+                                shell_fields)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
+                                                      gmsh.option.getNumber("Mesh.MeshSizeMin")))
+    elif shell_fields:
+        install_background(gmsh, shell_fields)
     swept: list[float] = []  # volume the straightened quadratic edges may have moved
     flipped: dict[str, int] = {}
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
@@ -220,7 +251,8 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         call()
         timings[stage] = time.perf_counter() - clock
     clock = time.perf_counter()
-    extracted = extract(gmsh, model.volume_particle, phase_of_volume, model.face_surfaces)
+    extracted = extract(gmsh, model.volume_particle, phase_of_volume, model.face_surfaces,
+                        model.volume_shell)
     msh = _native_files(gmsh, extracted, spec)
     timings["extract"] = time.perf_counter() - clock
     clock = time.perf_counter()
@@ -231,7 +263,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min,
                                         sum(swept)))
     result.report.update({"element_size": size, "order": spec.order,
-                          "phase_names": ["matrix", *names],
+                          "phase_names": phase_labels(names, bool(prepared.shells)),
                           "n_nodes": int(extracted.points.shape[0]),
                           "n_elements": int(extracted.volume_cells.shape[0]),
                           "elements_per_phase": {str(int(p)): int(np.sum(extracted.phase == p))
@@ -252,7 +284,7 @@ def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> 
     bodies = prepared.bodies
     pieces: dict[int, list[int]] = {}
     for volume, particle in model.volume_particle.items():
-        if particle >= 0:
+        if particle >= 0 and volume not in model.volume_shell:
             pieces.setdefault(particle, []).append(volume)
     added = []
     for particle, volumes in pieces.items():
@@ -296,10 +328,17 @@ def _volume_report(prepared: Prepared, model: Model, phase_of_volume: dict[int, 
     box_volume = float(np.prod(prepared.box[1] - prepared.box[0]))
     # the inclusions' own CAD volumes: OpenCASCADE's volume of the matrix (a box less many
     # curved holes) can be off by a percent, and 1 - matrix / box carried that into the fraction
-    fractions = {"cad": sum(v for k, v in cad.items() if k != "0") / box_volume}
+    shells = {str(phase_of_volume[v]) for v in model.volume_shell}  # interphase phases
+    fractions = {"cad": sum(v for k, v in cad.items() if k != "0" and k not in shells) / box_volume}
     analytic = analytic_phase_volumes(prepared)
     if analytic is not None:
-        fractions["after_effects"] = 1.0 - analytic["0"] / box_volume
+        fractions["after_effects"] = sum(v for k, v in analytic.items()
+                                         if k != "0" and k not in shells) / box_volume
+    if shells:  # the inclusions' fraction above; the interphases' here
+        fractions["interphase_cad"] = sum(cad.get(k, 0.0) for k in shells) / box_volume
+        if analytic is not None:
+            fractions["interphase_after_effects"] = sum(analytic.get(k, 0.0)
+                                                        for k in shells) / box_volume
     bodies = prepared.bodies
     return {"box": prepared.box.tolist(), "periodic": bodies.periodic.tolist(),
             "expected_phase_volumes": cad, "analytic_phase_volumes": analytic,

@@ -75,7 +75,7 @@ def write_mesh(result: MeshResult, out: str | os.PathLike,
             report_ = report if report is not None else result.report
             paths = write_inp(out / name, extracted.points, extracted.volume_type,
                               extracted.volume_cells, extracted.phase,
-                              ["matrix", *(result.names or [])], np.array(report_["box"]),
+                              result.phase_labels, np.array(report_["box"]),
                               np.array(report_["periodic"]), title=_title(report_))
             for extra in paths[1:]:
                 written[extra.name] = extra

@@ -187,20 +187,29 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tu
     return fields, finest
 
 
-def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: float,
-                   factor: float = 1.0) -> float:
-    """Install the size fields of the scene's contact effect; returns the smallest size set.
+#: elements in an interphase are at most this many times its thickness (a layer a third
+#: of the element size thick held flat elements: SICN 0.04 on the random cells of the study)
+SHELL_SIZE = 3.0
 
-    ``factor`` (``mesh.contact_refinement``) scales the sizes at the contacts.
-    """
-    if contacts == "neck":
-        fields, finest = _neck_fields(gmsh, prepared, size, factor)
-    elif contacts == "gap":
-        fields, finest = _gap_fields(gmsh, prepared, size, factor)
-    else:
-        return size
-    if not fields:
-        return size
+
+def interphase_fields(gmsh: Any, shell_volumes: list[int], thickness: float,
+                      size: float) -> tuple[list[int], float]:
+    """A size field that keeps elements in (and on) the interphase volumes at most
+    :data:`SHELL_SIZE` times the thinnest interphase; returns the fields and that size."""
+    finest = min(size, SHELL_SIZE * thickness)
+    if finest >= size or not shell_volumes:
+        return [], size
+    field = gmsh.model.mesh.field
+    constant = field.add("Constant")
+    field.setNumber(constant, "VIn", finest)
+    field.setNumber(constant, "VOut", size)
+    field.setNumbers(constant, "VolumesList", sorted(shell_volumes))
+    field.setNumber(constant, "IncludeBoundary", 1)
+    return [constant], finest
+
+
+def install_background(gmsh: Any, fields: list[int]) -> None:
+    """Make the smallest of ``fields`` the background size."""
     field = gmsh.model.mesh.field
     if len(fields) == 1:
         background = fields[0]
@@ -208,6 +217,25 @@ def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: fl
         background = field.add("Min")
         field.setNumbers(background, "FieldsList", fields)
     field.setAsBackgroundMesh(background)
+
+
+def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: float,
+                   factor: float = 1.0, extra: list[int] | None = None) -> float:
+    """Install the size fields of the scene's contact effect; returns the smallest size set.
+
+    ``factor`` (``mesh.contact_refinement``) scales the sizes at the contacts;
+    ``extra`` fields (an interphase's) join the background.
+    """
+    if contacts == "neck":
+        fields, finest = _neck_fields(gmsh, prepared, size, factor)
+    elif contacts == "gap":
+        fields, finest = _gap_fields(gmsh, prepared, size, factor)
+    else:
+        return size
+    fields = fields + list(extra or [])
+    if not fields:
+        return size
+    install_background(gmsh, fields)
     # sizes come from the fields; extended from the curves across a surface they would
     # spread a neck rim's size over every sphere it bounds
     gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)

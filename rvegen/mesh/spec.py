@@ -6,6 +6,7 @@ its entry (``mesh.neck_radius``). Importing this module loads no mesher.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -61,6 +62,9 @@ class MeshSpec:
     face_tolerance
         A particle whose extent comes within this fraction of its radius of a
         box face counts as tangent to it; the cut is moved away.
+    interphase
+        ``None`` (no interphase), one shell thickness for every population, or
+        ``((name, thickness), ...)`` per population name (the others get none).
     """
 
     size: float | None = None
@@ -78,6 +82,26 @@ class MeshSpec:
     gap: float = 0.02
     contact_tolerance: float = 0.01
     face_tolerance: float = 0.02
+    interphase: float | tuple[tuple[str, float], ...] | None = None
+
+    def interphase_thickness(self, names: list[str]) -> list[float]:
+        """The shell thickness of each population (0: none), in the order of ``names``.
+
+        Raises
+        ------
+        SceneError
+            A per-population table naming a population the packing does not have.
+        """
+        if self.interphase is None:
+            return [0.0] * len(names)
+        if isinstance(self.interphase, (int, float)):
+            return [float(self.interphase)] * len(names)
+        table = dict(self.interphase)
+        unknown = sorted(set(table) - set(names))
+        if unknown:
+            raise SceneError(f"mesh.interphase.{unknown[0]}",
+                             f"a population name ({', '.join(map(repr, names))})", unknown[0])
+        return [float(table.get(name, 0.0)) for name in names]
 
     def element_size(self, smallest_radius: float) -> float:
         """The absolute element size for a packing whose smallest radius is given."""
@@ -121,6 +145,11 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         raise SceneError(table.entry("optimizer"), "'default' or 'none' with contacts = "
                          "'neck' (gmsh's Netgen optimiser crashes the process on neck beds)",
                          optimizer)
+    interphase = _interphase(table)
+    if interphase is not None and contacts == "neck":
+        raise SceneError(table.entry("interphase"), "no interphase with contacts = 'neck' "
+                         "(sintered necks join particles; an interphase belongs to inclusions "
+                         "in a matrix: use contacts = 'gap' or none)", table.get("interphase"))
     spec = MeshSpec(
         size=size,
         relative_size=None if size is not None else (relative or 0.5),
@@ -138,9 +167,31 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         gap=gap,
         contact_tolerance=table.number("contact_tolerance", 0.01, minimum=0.0),
         face_tolerance=table.number("face_tolerance", 0.02, minimum=0.0),
+        interphase=interphase,
     )
     table.finish()
     return spec
+
+
+def _interphase(table: Any) -> float | tuple[tuple[str, float], ...] | None:
+    """``mesh.interphase``: a thickness > 0, or a table of thicknesses per population name."""
+    if not table.has("interphase"):
+        return None
+    value = table.get("interphase")
+    if isinstance(value, dict):
+        if not value:
+            raise SceneError(table.entry("interphase"), "a thickness > 0, or a table of "
+                             "population names and thicknesses", value)
+        inner = Table(value, table.entry("interphase"))
+        out = tuple((str(name), inner.number(str(name), positive=True)) for name in value)
+        inner.finish()
+        return out
+    if (isinstance(value, bool) or not isinstance(value, (int, float))
+            or not math.isfinite(value) or not value > 0):
+        raise SceneError(table.entry("interphase"), "a thickness > 0 (a length, in the "
+                         "packing's units), or a table of population names and thicknesses",
+                         value)
+    return float(value)
 
 
 def _fraction(table: Any, key: str, default: float) -> float:

@@ -56,3 +56,24 @@ def test_the_mori_tanaka_reference_of_spheres_is_maxwell_garnett(examples: Path)
     assert example.depolarisation(0.5) == pytest.approx(0.52720, abs=1e-5)  # oblate
     assert example.depolarisation(1.0 + 1e-6) == pytest.approx(1 / 3, abs=1e-5)
     assert example.mori_tanaka(0.3, 1.0, 1.0, 10.0) == pytest.approx(example.bounds(0.3, 1.0, 10.0)["hs_lower"])
+
+
+def test_the_coated_sphere_example_is_within_the_three_phase_bounds(tmp_path: Path,
+                                                                     examples: Path) -> None:
+    """The interphase example end to end at small size: optimised spheres in a periodic
+    cell, each with an interphase, meshed and certified; its three-phase conductivity lies
+    within the n-phase Hashin-Shtrikman bounds and near the coated-sphere estimate."""
+    example = _example(examples)
+    out = tmp_path / "coated"
+    result = example.main([str(out), "--pack", "--scene",
+                           str(examples / "composite" / "coated_spheres.toml"),
+                           "--set", "population.0.count=6", "--set", "mesh.relative_size=0.5",
+                           "--set", "packing.time_limit=3600", "--interphase", "0.2"])
+    mesh = json.loads((out / "mesh.json").read_text())
+    assert mesh["certificate"]["ok"] and mesh["certificate"]["checks"]["phase_volumes"]
+    assert mesh["phase_names"] == ["matrix", "particles", "particles interphase"]
+    assert mesh["analytic_phase_volumes"] is not None  # spheres: exact interphase volumes
+    assert 0.0 < mesh["volume_fraction"]["interphase_meshed"] < mesh["volume_fraction"]["meshed"]
+    assert result["within_hashin_shtrikman"] and result["diagonal_within_wiener"]
+    assert result["mean_diagonal"] == pytest.approx(result["coated_spheres"], rel=0.05)
+    assert (out / "mesh.inp").read_text().count("ELSET=PARTICLES_INTERPHASE") == 1
