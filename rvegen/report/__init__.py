@@ -193,7 +193,8 @@ def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -
     if not certificate["ok"]:
         warnings.extend(certificate["failures"])
     grid = views.tetra_grid(mesh)
-    views.mesh_clip_view(grid, np.array(report["box"]), figures / "mesh_clip.png")
+    views.mesh_clip_view(grid, np.array(report["box"]), figures / "mesh_clip.png",
+                         names=report.get("phase_names"))
     quality = {"scaled Jacobian": np.asarray(grid.cell_quality("scaled_jacobian")
                                              .cell_data["scaled_jacobian"])}
     fig.quality_histograms(quality, grid.cell_data["phase"], report.get("phase_names", []),

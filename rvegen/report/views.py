@@ -112,17 +112,27 @@ def tetra_grid(mesh: Any) -> Any:
     return grid
 
 
-def mesh_clip_view(grid: Any, box: np.ndarray, path: Path, size: tuple[int, int] = (700, 700)
-                   ) -> Path:
-    """The mesh (a :func:`tetra_grid`) clipped at mid-y, coloured by phase, edges shown."""
+def mesh_clip_view(grid: Any, box: np.ndarray, path: Path, size: tuple[int, int] = (700, 700),
+                   names: list[str] | None = None) -> Path:
+    """The mesh (a :func:`tetra_grid`) clipped at mid-y, coloured by phase, edges shown;
+    with ``names`` (by phase index) the legend names the phases present."""
     middle = 0.5 * (box[0] + box[1])
     clipped = grid.clip(normal="y", origin=middle, crinkle=True)
     plotter = _plotter(size)
-    phases = max(2, int(grid.cell_data["phase"].max()) + 1)
-    plotter.add_mesh(clipped, scalars="phase", categories=True, cmap=_COLOURS[:phases],
+    present = sorted(int(p) for p in np.unique(grid.cell_data["phase"]))
+    # one colour per phase index, so a phase keeps its colour whichever phases are present
+    clipped.cell_data["shown"] = np.searchsorted(present, clipped.cell_data["phase"])
+    colours = [_COLOURS[p % len(_COLOURS)] for p in present]
+    labels = {k: (names[p] if names and p < len(names) else f"phase {p}")
+              for k, p in enumerate(present)}
+    plotter.add_mesh(clipped, scalars="shown", categories=True,
+                     cmap=colours if len(colours) > 1 else colours * 2,
+                     clim=[-0.5, len(present) - 0.5], annotations=labels,
                      show_edges=True, edge_color="#333333", line_width=0.3,
-                     scalar_bar_args={"title": "phase (0 = matrix)", "n_labels": phases,
-                                      "fmt": "%.0f"})
+                     scalar_bar_args={"title": "phase", "n_labels": 0, "vertical": True,
+                                      "position_x": 0.9, "position_y": 0.05,
+                                      "width": 0.04, "height": 0.06 * len(present) + 0.04,
+                                      "label_font_size": 14, "title_font_size": 16})
     plotter.add_mesh(_box_outline(box), color="black", line_width=2)
     plotter.camera_position = "iso"
     plotter.screenshot(str(path))
