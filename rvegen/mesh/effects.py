@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -311,8 +312,9 @@ def _edge_clearance(centre: NDArray, radius: NDArray, scale: NDArray, planes: li
 
 
 def _choose_windows(candidates: dict[int, list[tuple[tuple[int, float], float]]],
-                    round_bodies: tuple[NDArray, NDArray, NDArray], box: NDArray,
-                    periodic: NDArray, tolerance: float, rank: int) -> dict[int, float]:
+                    face_choice: Any, round_bodies: tuple[NDArray, NDArray, NDArray],
+                    box: NDArray, periodic: NDArray, tolerance: float,
+                    rank: int) -> dict[int, float]:
     """The offsets of the periodic windows: each axis's best, unless a sphere is then
     tangent to an edge or a corner where two or three cuts meet.
 
@@ -321,13 +323,17 @@ def _choose_windows(candidates: dict[int, list[tuple[tuple[int, float], float]]]
     the interphase study: a sphere 0.0015 r from tangent to an x-z edge, meshed with
     elements of SICN 0.002 there). When a sphere comes within :data:`_EDGE_FACTOR` face
     tolerances of tangent to an edge or corner, the combinations of each axis's best
-    offsets are ranked by their worst face and their worst edge or corner together.
+    offsets are ranked by their worst face and their worst edge or corner together, and
+    the best is the first window tried. The retries (``rank`` 1, 2, ...) then take the
+    windows the faces alone chose (``face_choice(rank - 1)``), as they did before: on
+    the robustness study's seed 295 the combinations' next best both failed in gmsh
+    where the faces' second choice meshed.
     """
     axes = sorted(candidates)
-    first = {axis: candidates[axis][min(rank, len(candidates[axis]) - 1)][1] for axis in axes}
     centre, radius, scale = round_bodies
     if len(axes) < 2 or not len(centre) or tolerance <= 0.0:
-        return first
+        return face_choice(rank)
+    first = face_choice(0)
     length = box[1] - box[0]
     lengths = [float(length[a]) if periodic[a] else None for a in range(3)]
 
@@ -341,16 +347,17 @@ def _choose_windows(candidates: dict[int, list[tuple[tuple[int, float], float]]]
         tangent = sum(k[0] for k in keys) + int(edge < _EDGE_FACTOR * tolerance)
         return tangent, -min(faces, edge)
 
-    if rank == 0:
-        edge = _edge_clearance(centre, radius, scale, planes(first), lengths)
-        if edge >= _EDGE_FACTOR * tolerance:  # no sphere grazes an edge or a corner
-            return first
+    edge = _edge_clearance(centre, radius, scale, planes(first), lengths)
+    if edge >= _EDGE_FACTOR * tolerance:  # no sphere grazes an edge or a corner
+        return face_choice(rank)
+    if rank >= 1:
+        return face_choice(rank - 1)
     ranked = []
     for choice in itertools.product(*(candidates[a][:_EDGE_CANDIDATES] for a in axes)):
         combo = {a: offset for a, (_, offset) in zip(axes, choice)}
         ranked.append((score(combo, [key for key, _ in choice]), combo))
     ranked.sort(key=lambda item: item[0])
-    return ranked[min(rank, len(ranked) - 1)][1]
+    return ranked[0][1]
 
 
 def _circle_extents(circles: list[tuple[NDArray, NDArray, float]], axis: int
@@ -402,6 +409,7 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
     if outer is not None:
         scale, band = np.r_[scale, scale], np.r_[band, band]
     candidates: dict[int, list[tuple[tuple[int, float], float]]] = {}
+    arguments: dict[int, tuple[NDArray, NDArray, NDArray, Any, float, float, float]] = {}
     for axis in (int(a) for a in np.flatnonzero(bodies.periodic)):
         lo, hi = _extents(bodies, axis)
         if outer is not None:
@@ -412,14 +420,18 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
         args = (np.r_[lo, rim_lo, shell_lo], np.r_[hi, rim_hi, shell_hi],
                 np.r_[scale, neck_scale, rim_scale], box[0, axis],
                 float(box[1, axis] - box[0, axis]), r_min, tol)
-        ranked = _ranked_offsets(*args, max(rank + 1, _EDGE_CANDIDATES), stay=False)
-        if rank == 0:  # a window that clears every face stays put, unless an edge is grazed
-            kept = _ranked_offsets(*args, 1, stay=True)
-            if kept[0][1] == 0.0 and kept != ranked[:1]:
-                ranked = kept + [c for c in ranked if c[1] >= r_min / 12.0][:_EDGE_CANDIDATES - 1]
+        arguments[axis] = args
+        ranked = _ranked_offsets(*args, _EDGE_CANDIDATES, stay=False)
+        kept = _ranked_offsets(*args, 1, stay=True)  # a window that clears every face
+        if kept[0][1] == 0.0 and kept != ranked[:1]:
+            ranked = kept + [c for c in ranked if c[1] >= r_min / 12.0][:_EDGE_CANDIDATES - 1]
         candidates[axis] = ranked
-    offsets = _choose_windows(candidates, _round_bodies(bodies, outer), box, bodies.periodic,
-                              tol, rank)
+
+    def face_choice(r: int) -> dict[int, float]:  # each axis's choice by its faces alone
+        return {axis: _best_offset(*arguments[axis], r) for axis in arguments}
+
+    offsets = _choose_windows(candidates, face_choice, _round_bodies(bodies, outer), box,
+                              bodies.periodic, tol, rank)
     for axis in range(3):
         lo, hi = _extents(bodies, axis)
         if outer is not None:
