@@ -229,8 +229,10 @@ def mesh_stage(packing: Packing, spec: Any, out: str | os.PathLike,
                                          certificate.details.get("phase_volume_errors")}
             box_volume = float(np.prod(np.diff(np.array(report["box"]), axis=0)))
             volumes = dict(certificate.details.get("phase_volumes") or {})  # type: ignore[call-overload]
+            # with interphases the phases are the matrix, P populations, P interphases
             names = report.get("phase_names") or []
-            shells = {str(p) for p, name in enumerate(names) if name.endswith(" interphase")}
+            populations = (len(names) - 1) // 2 if report["effects"].get("interphase") else len(names)
+            shells = {str(p) for p in range(populations + 1, len(names))}
             report["volume_fraction"]["meshed"] = sum(
                 v for k, v in volumes.items() if k != "0" and k not in shells) / box_volume
             if shells:

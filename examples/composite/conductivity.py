@@ -217,9 +217,7 @@ def main(argv: list[str] | None = None) -> dict:
         reference = mori_tanaka(phi, aspect, 1.0, args.contrast)
     result = {"tensor": tensor.tolist(), "mean_diagonal": mean, "volume_fraction_meshed": phi,
               "contrast": args.contrast, **limits, "mori_tanaka_random": reference,
-              "within_hashin_shtrikman": bool(limits["hs_lower"] <= mean <= limits["hs_upper"]),
-              "diagonal_within_wiener": bool(np.all((limits["wiener_lower"] <= np.diag(tensor))
-                                                    & (np.diag(tensor) <= limits["wiener_upper"])))}
+              **_verdict(tensor, mean, limits)}
     (args.out / "conductivity.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"volume fraction {phi:.4f} (meshed), contrast {args.contrast:g}")
     print("k_eff =\n" + np.array2string(tensor, precision=4, suppress_small=True))
@@ -227,6 +225,19 @@ def main(argv: list[str] | None = None) -> dict:
           f"{limits['hs_upper']:.4f}]; Wiener [{limits['wiener_lower']:.4f}, {limits['wiener_upper']:.4f}]")
     if reference is not None:
         print(f"Mori-Tanaka, randomly oriented spheroids (a reference, not a bound): {reference:.4f}")
+    return _within(result)
+
+
+def _verdict(tensor: np.ndarray, mean: float, limits: dict[str, float]) -> dict[str, bool]:
+    """The mean of the diagonal within Hashin-Shtrikman's bounds, each entry within Wiener's."""
+    diagonal = np.diag(tensor)
+    return {"within_hashin_shtrikman": bool(limits["hs_lower"] <= mean <= limits["hs_upper"]),
+            "diagonal_within_wiener": bool(np.all((limits["wiener_lower"] <= diagonal)
+                                                  & (diagonal <= limits["wiener_upper"])))}
+
+
+def _within(result: dict) -> dict:
+    """``result``, or exit 1 when it lies outside the bounds."""
     if not (result["within_hashin_shtrikman"] and result["diagonal_within_wiener"]):
         print("outside the bounds", file=sys.stderr)
         raise SystemExit(1)
@@ -263,9 +274,7 @@ def _three_phase(args, report, mesh, box, names, interphases) -> dict:
               "fractions_meshed": dict(zip((names[p] for p in present), fractions)),
               "contrast": args.contrast, "interphase_conductivity": k_shell, **limits,
               "coated_spheres": reference,
-              "within_hashin_shtrikman": bool(limits["hs_lower"] <= mean <= limits["hs_upper"]),
-              "diagonal_within_wiener": bool(np.all((limits["wiener_lower"] <= np.diag(tensor))
-                                                    & (np.diag(tensor) <= limits["wiener_upper"])))}
+              **_verdict(tensor, mean, limits)}
     (args.out / "conductivity.json").write_text(json.dumps(result, indent=2) + "\n")
     print(f"inclusions {core:.4f}, interphases {shell:.4f} of the cell (meshed); conductivities "
           f"matrix 1, inclusions {args.contrast:g}, interphases {k_shell:g}")
@@ -274,10 +283,7 @@ def _three_phase(args, report, mesh, box, names, interphases) -> dict:
           f"[{limits['hs_lower']:.4f}, {limits['hs_upper']:.4f}]")
     if reference is not None:
         print(f"coated spheres (Hashin 1968; a reference, not a bound): {reference:.4f}")
-    if not (result["within_hashin_shtrikman"] and result["diagonal_within_wiener"]):
-        print("outside the bounds", file=sys.stderr)
-        raise SystemExit(1)
-    return result
+    return _within(result)
 
 
 if __name__ == "__main__":

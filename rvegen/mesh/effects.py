@@ -32,7 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.errors import InputError
-from rvegen.mesh.interphase import Shell, build_shells, offset_dims, shell_report, shell_rims
+from rvegen.mesh.interphase import Shell, build_shells, outer_bodies, shell_report, shell_rims
 from rvegen.mesh.spec import MeshSpec
 from rvegen.neighbours import neighbour_pairs
 from rvegen.packing import SPHERE, TRUNCATED_CONE, Packing
@@ -410,11 +410,15 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
         scale, band = np.r_[scale, scale], np.r_[band, band]
     candidates: dict[int, list[tuple[tuple[int, float], float]]] = {}
     arguments: dict[int, tuple[NDArray, NDArray, NDArray, Any, float, float, float]] = {}
-    for axis in (int(a) for a in np.flatnonzero(bodies.periodic)):
+    extents = {}  # per axis: the bodies' extents, then their interphases'
+    for axis in range(3):
         lo, hi = _extents(bodies, axis)
         if outer is not None:
             outer_lo, outer_hi = _extents(outer, axis)
             lo, hi = np.r_[lo, outer_lo], np.r_[hi, outer_hi]
+        extents[axis] = lo, hi
+    for axis in (int(a) for a in np.flatnonzero(bodies.periodic)):
+        lo, hi = extents[axis]
         rim_lo, rim_hi = _rim_extents(necks, axis)
         shell_lo, shell_hi = _circle_extents(rims, axis)
         args = (np.r_[lo, rim_lo, shell_lo], np.r_[hi, rim_hi, shell_hi],
@@ -433,10 +437,7 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
     offsets = _choose_windows(candidates, face_choice, _round_bodies(bodies, outer), box,
                               bodies.periodic, tol, rank)
     for axis in range(3):
-        lo, hi = _extents(bodies, axis)
-        if outer is not None:
-            outer_lo, outer_hi = _extents(outer, axis)
-            lo, hi = np.r_[lo, outer_lo], np.r_[hi, outer_hi]
+        lo, hi = extents[axis]
         if bodies.periodic[axis]:
             offset = offsets[axis]
             box[:, axis] += offset
@@ -627,8 +628,11 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
         on_floor, necks = _settle_on_floor(bodies, packing.box, spec, necks, report)
     thickness = (spec.interphase_thickness(list(packing.population_names))
                  if spec.interphase is not None else None)
-    outer = _outer_bodies(bodies, thickness) if thickness else None
-    rims = shell_rims(bodies, build_shells(bodies, thickness)[0]) if thickness else []
+    # the shells as the bodies are now: what the cuts keep clear of (made again once the
+    # bodies tangent to a face have shrunk)
+    early = build_shells(bodies, thickness)[0] if thickness else {}
+    outer = outer_bodies(bodies, early) if thickness else None
+    rims = shell_rims(bodies, early)
     box = _move_cuts(bodies, packing.box, spec, report, necks, attempt, on_floor, outer, rims)
     necks = _resize_tangent_necks(necks, bodies, box, spec, report)
     floor_discs: list[int] = []
@@ -641,31 +645,19 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     report["floor_discs"] = len(floor_discs)
     shells: dict[int, Shell] = {}
     if thickness and any(thickness):
-        _refuse_touching_shells(bodies, pairs, spec, thickness)
         shells, interphase = build_shells(bodies, thickness)
+        _refuse_touching_shells(bodies, pairs, spec, set(shells))
         interphase["volumes"] = shell_report(bodies, shells)
         report["interphase"] = interphase
     return Prepared(bodies, box, necks, floor_discs, pairs, report, shells)
 
 
-def _outer_bodies(bodies: Packing, thickness: list[float]) -> Packing:
-    """The bodies with each interphase's outer dimensions (the others as they are)."""
-    dims = bodies.dims.copy()
-    for k in range(bodies.n):
-        t = thickness[int(bodies.phase[k])] if int(bodies.phase[k]) < len(thickness) else 0.0
-        if t > 0.0:
-            dims[k] = offset_dims(int(bodies.kind[k]), dims[k], t)
-    return Packing(bodies.box, bodies.periodic, bodies.kind, bodies.center, bodies.rotation,
-                   dims, bodies.phase, list(bodies.population_names))
-
-
 def _refuse_touching_shells(bodies: Packing, pairs: NDArray[np.int64], spec: MeshSpec,
-                            thickness: list[float]) -> None:
+                            shelled: set[int]) -> None:
     """Touching spheres leave their interphases no room between them: say what to set."""
     if spec.contacts is not None or not len(pairs) or not bodies.is_spheres:
         return
-    has = np.array([thickness[int(p)] > 0.0 if int(p) < len(thickness) else False
-                    for p in bodies.phase])
+    has = np.isin(np.arange(bodies.n), sorted(shelled))
     touching = pairs[has[pairs[:, 0]] | has[pairs[:, 1]]]
     if len(touching):
         shown = ", ".join(f"{i}-{j}" for i, j in touching[:8])

@@ -23,9 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
+from rvegen.mesh.interphase import outer_bodies
 from rvegen.mesh.poles import pole_frames
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
-from rvegen.shapes import body_bounding_radius, bounding_radius
+from rvegen.shapes import bounding_radius
 
 __all__ = ["Model", "build_model", "FACE_NAMES"]
 
@@ -149,10 +150,7 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
         cuts.setdefault(neck.second, []).append((neck.plane + neck.shift, -neck.axis))
     reach = bounding_radius(bodies)
     if prepared.shells:
-        outer = bodies.dims.copy()
-        for k, shell in prepared.shells.items():
-            outer[k] = shell.dims
-        reach = np.maximum(reach, body_bounding_radius(bodies.kind, outer))
+        reach = np.maximum(reach, bounding_radius(outer_bodies(bodies, prepared.shells)))
     frames = pole_frames(prepared)
     main = gmsh.model.getCurrent()
     tools: list[tuple[int, int]] = []

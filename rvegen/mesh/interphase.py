@@ -44,7 +44,7 @@ from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 from rvegen.shapes import bounding_radius
 
 __all__ = ["Shell", "offset_dims", "offset_error", "build_shells", "cap_volume", "lens_volume",
-           "shell_report", "sphere_shell_volume", "caps_disjoint", "shell_rims"]
+           "shell_report", "sphere_shell_volume", "caps_disjoint", "shell_rims", "outer_bodies"]
 
 FloatArray = NDArray[np.float64]
 
@@ -153,12 +153,7 @@ def build_shells(bodies: Packing, thickness: list[float]) -> tuple[dict[int, She
     report: dict = {"thickness": {}, "rule": _RULE}
     if not shells:
         return shells, report
-    outer = bodies.dims.copy()
-    for k, shell in shells.items():
-        outer[k] = shell.dims
-    reach = bounding_radius(Packing(bodies.box, bodies.periodic, bodies.kind, bodies.center,
-                                    bodies.rotation, outer, bodies.phase,
-                                    list(bodies.population_names)))
+    reach = bounding_radius(outer_bodies(bodies, shells))
     view, first, second, a, b = pair_images(bodies, reach, 0.0)
     keep = (t[a] > 0.0) | (t[b] > 0.0)
     first, second, a, b = first[keep], second[keep], a[keep], b[keep]
@@ -212,7 +207,7 @@ def build_shells(bodies: Packing, thickness: list[float]) -> tuple[dict[int, She
                 shells[k].distances.append(float(d[m]))
     if clamped:
         report["planes_moved_off_inclusions"] = clamped
-    report["narrow_meetings"] = _narrow_meetings(bodies, shells, reach, view, first, second, a, b)
+    report["narrow_meetings"] = _narrow_meetings(bodies, shells, reach, d, a, b)
     report["split_pairs"] = int(split.sum())
     names = list(bodies.population_names)
     for phase in sorted({int(bodies.phase[k]) for k in shells}):
@@ -224,10 +219,8 @@ def build_shells(bodies: Packing, thickness: list[float]) -> tuple[dict[int, She
         if kind == SPHERE:
             continue
         label = "ellipsoid" if kind == ELLIPSOID else "truncated cone"
-        key = (label, tuple(np.round(bodies.dims[k], 12)), shell.thickness)
-        if key not in _ERRORS:
-            _ERRORS[key] = offset_error(kind, bodies.dims[k], shell.thickness)
-        errors[label] = max(errors.get(label, 0.0), _ERRORS[key])
+        errors[label] = max(errors.get(label, 0.0),
+                            _cached_offset_error(kind, bodies.dims[k], shell.thickness))
     report["offset_error"] = errors
     return shells, report
 
@@ -246,8 +239,8 @@ def rim_angle(r1: float, r2: float, d: float) -> float:
     return float(np.arccos(np.clip((d * d - r1 * r1 - r2 * r2) / (2.0 * r1 * r2), -1.0, 1.0)))
 
 
-def _narrow_meetings(bodies: Packing, shells: dict[int, Shell], reach: FloatArray, view: Packing,
-                     first: NDArray, second: NDArray, a: NDArray, b: NDArray) -> list[str]:
+def _narrow_meetings(bodies: Packing, shells: dict[int, Shell], reach: FloatArray, d: FloatArray,
+                     a: NDArray, b: NDArray) -> list[str]:
     """Pairs of spheres with shells whose outer surfaces meet in a thin wedge of matrix (rim
     angle below :data:`NARROW_ANGLE`) or are parted by a thin film (below
     :data:`NARROW_GAP` of the smaller outer radius): where flat elements may remain."""
@@ -257,10 +250,9 @@ def _narrow_meetings(bodies: Packing, shells: dict[int, Shell], reach: FloatArra
         if i not in shells or j not in shells or int(bodies.kind[i]) != SPHERE \
                 or int(bodies.kind[j]) != SPHERE:
             continue
-        d = float(np.linalg.norm(view.center[second[m]] - view.center[first[m]]))
         r1, r2 = float(reach[i]), float(reach[j])
-        gap = d - r1 - r2
-        if (gap < 0.0 and rim_angle(r1, r2, d) < NARROW_ANGLE) or (
+        gap = float(d[m]) - r1 - r2
+        if (gap < 0.0 and rim_angle(r1, r2, float(d[m])) < NARROW_ANGLE) or (
                 0.0 <= gap < NARROW_GAP * min(r1, r2)):
             out.append(f"{i}-{j}")
     return list(dict.fromkeys(out))
@@ -281,7 +273,25 @@ def shell_rims(bodies: Packing, shells: dict[int, Shell]) -> list[tuple[FloatArr
     return rims
 
 
+def outer_bodies(bodies: Packing, shells: dict[int, Shell]) -> Packing:
+    """The bodies with each shell's outer dimensions (the others as they are)."""
+    dims = bodies.dims.copy()
+    for k, shell in shells.items():
+        dims[k] = shell.dims
+    return Packing(bodies.box, bodies.periodic, bodies.kind, bodies.center, bodies.rotation,
+                   dims, bodies.phase, list(bodies.population_names))
+
+
 _ERRORS: dict[tuple, float] = {}
+
+
+def _cached_offset_error(kind: int, dims: FloatArray, t: float) -> float:
+    """:func:`offset_error`, computed once per kind, dimensions and thickness."""
+    key = (kind, tuple(np.round(dims, 12)), t)
+    if key not in _ERRORS:
+        _ERRORS[key] = offset_error(kind, dims, t)
+    return _ERRORS[key]
+
 #: the split rule, as mesh.json states it
 _RULE = ("two spheres with shells: the radical plane of their outer spheres; a shell and an "
          "inclusion without one: the inclusion; any other pair: the plane midway across the "
@@ -294,7 +304,8 @@ def _excess(bodies: Packing, shells: dict[int, Shell], rows: NDArray[np.int64]) 
     for m, k in enumerate(rows):
         shell = shells.get(int(k))
         if shell is not None and int(bodies.kind[k]) == TRUNCATED_CONE:
-            out[m] = shell.thickness * offset_error(TRUNCATED_CONE, bodies.dims[k], shell.thickness)
+            out[m] = shell.thickness * _cached_offset_error(TRUNCATED_CONE, bodies.dims[k],
+                                                            shell.thickness)
     return out
 
 
