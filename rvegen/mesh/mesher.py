@@ -27,8 +27,14 @@ from rvegen.mesh.geometry import (
     phase_labels,
     set_periodic,
 )
+from rvegen.mesh.improve import improve_gmsh_mesh
 from rvegen.mesh.session import gmsh_session
-from rvegen.mesh.sizing import contact_fields, install_background, interphase_fields
+from rvegen.mesh.sizing import (
+    GAP_QUALITY_LENS,
+    contact_fields,
+    install_background,
+    interphase_fields,
+)
 from rvegen.mesh.spec import ALGORITHMS, SURFACE_ALGORITHMS, MeshSpec
 from rvegen.packing import SPHERE, Packing
 from rvegen.shapes import inradius
@@ -236,15 +242,30 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                                 shell_fields)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
+    elif spec.contacts == "gap":
+        # elements no wider than 16 x the matrix lens across each gap: none flatter
+        # than SICN 0.1 there, and sizes from the fields, not the curves
+        finest = contact_fields(gmsh, prepared, "gap", size, 1.0, shell_fields,
+                                lens=GAP_QUALITY_LENS)
+        # sizes are not extended from the curves across the surfaces: the small circles
+        # where a cut grazes a sphere would set the size of the faces they bound (a
+        # bimodal gap bed at h = r/2: 152,866 elements, 111,799 so, min SICN 0.14 either way)
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+        gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
+                                                      gmsh.option.getNumber("Mesh.MeshSizeMin")))
     elif shell_fields:
         install_background(gmsh, shell_fields)
     swept: list[float] = []  # volume the straightened quadratic edges may have moved
     flipped: dict[str, int] = {}
+    improved: dict[str, Any] = {}
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
                         ("convex_surfaces",
                          lambda: flipped.update(convex_surfaces(gmsh, model, prepared))),
                         ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
+                        ("improve", lambda: improved.update(
+                            improve_gmsh_mesh(gmsh, spec.quality_floor)
+                            if spec.quality_floor > 0 else {})),
                         ("order", lambda: swept.append(_order(gmsh, spec, size)))):
         clock = time.perf_counter()
         progress(stage.replace("_", " "))
@@ -270,6 +291,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                                                  for p in np.unique(extracted.phase)},
                           "quality": quality, "effects": prepared.report,
                           "surface_flips": flipped.get("flips", 0),
+                          "improvement": improved,
                           "n_solids_with_images": model.n_images})
     return result
 

@@ -11,9 +11,12 @@ spheres of radii r1, r2 part as ``rho^2 / R``, ``1 / R = (1 / r1 + 1 / r2) / 2``
 - **Gaps**: the lens is ``t = g + rho^2 / R`` thick; a Distance field on the
   gap's midpoint (a free model point, not part of the mesh) drives ``1.5 t``.
 
-They are installed with ``contact_refinement < 1`` only. Measured, they
-multiply the elements by 2 to 5 and do not lift the worst element
-(docs/meshing_benchmarks.md).
+With ``contact_refinement < 1`` both follow ``contact_refinement x 1.5 t``;
+measured, they multiply the elements by 2 to 5 and do not lift the worst
+element (docs/meshing_benchmarks.md). At the default 1, gap beds get the gap
+fields at ``16 t`` (``GAP_QUALITY_LENS``): elements across a gap are then no
+flatter than SICN 0.1, with fewer elements than without fields, since sizes
+then come from the fields and not from the curves; neck beds get none.
 
 Contacts are grouped by their neck radius or gap and by ``R`` (within a factor
 of 2), one field per group with the group's smallest values, and
@@ -76,6 +79,12 @@ def _copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
 
 #: elements follow this multiple of the matrix's local thickness at a contact
 LENS_FACTOR = 1.5
+#: with ``contact_refinement = 1`` (the default) on gap beds, elements are at most this
+#: multiple of the lens's thickness: a tetrahedron whose base is ``e`` wide and whose apex
+#: is ``t`` across a gap has SICN about ``2.5 t / e``, so 16 keeps it near 0.15. Measured
+#: on gap beds of the robustness study (docs/meshing_benchmarks.md): every element at
+#: SICN >= 0.1 where 8 t left some below, and fewer elements than without fields
+GAP_QUALITY_LENS = 16.0
 
 
 def _size_field(gmsh: Any, distance: int, expression: str) -> int:
@@ -154,11 +163,12 @@ def _gap_pairs(prepared: Prepared, size: float) -> tuple[NDArray, NDArray, NDArr
     return np.concatenate(middle), np.concatenate(gaps), np.concatenate(lenses)
 
 
-def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tuple[list[int], float]:
+def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
+                lens: float = LENS_FACTOR) -> tuple[list[int], float]:
     """Sizes that follow the lens of matrix between two spheres parted by a gap.
 
     At distance ``d`` from the gap's midpoint the lens is ``t = g + d^2 / R``
-    thick; elements follow ``1.5 t`` times ``factor``. The midpoints are free
+    thick; elements follow ``lens t`` times ``factor``. The midpoints are free
     model points, not part of the mesh. Pairs are grouped by ``g`` and ``R``
     within a factor of 2; each group takes its smallest.
     """
@@ -172,18 +182,18 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> tu
     for level in np.unique(key):
         members = key == level
         g, r = float(gap[members].min()), float(radius[members].min())
-        reach = np.full(3, np.sqrt(r * size / LENS_FACTOR))  # where the lens size reaches h
+        reach = np.full(3, np.sqrt(r * size / (lens * factor)))  # where the lens reaches h
         points = []
         for centre in middle[members]:
             for shift in _copies(centre, reach, box, periodic, length):
                 points.append(gmsh.model.occ.addPoint(*(float(v) for v in centre + shift)))
         gmsh.model.occ.synchronize()
-        s_min = min(size, LENS_FACTOR * g * factor)
+        s_min = min(size, lens * g * factor)
         finest = min(finest, s_min)
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
         fields.append(_size_field(gmsh, distance,
-                                  f"{LENS_FACTOR * factor!r} * ({g!r} + D * D / {r!r})"))
+                                  f"{lens * factor!r} * ({g!r} + D * D / {r!r})"))
     return fields, finest
 
 
@@ -220,16 +230,18 @@ def install_background(gmsh: Any, fields: list[int]) -> None:
 
 
 def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: float,
-                   factor: float = 1.0, extra: list[int] | None = None) -> float:
+                   factor: float = 1.0, extra: list[int] | None = None,
+                   lens: float = LENS_FACTOR) -> float:
     """Install the size fields of the scene's contact effect; returns the smallest size set.
 
     ``factor`` (``mesh.contact_refinement``) scales the sizes at the contacts;
+    ``lens`` is the multiple of a gap's lens thickness that elements follow;
     ``extra`` fields (an interphase's) join the background.
     """
     if contacts == "neck":
         fields, finest = _neck_fields(gmsh, prepared, size, factor)
     elif contacts == "gap":
-        fields, finest = _gap_fields(gmsh, prepared, size, factor)
+        fields, finest = _gap_fields(gmsh, prepared, size, factor, lens)
     else:
         return size
     fields = fields + list(extra or [])

@@ -62,6 +62,9 @@ class MeshSpec:
     face_tolerance
         A particle whose extent comes within this fraction of its radius of a
         box face counts as tangent to it; the cut is moved away.
+    quality_floor
+        After gmsh's optimiser, elements below this SICN are improved by local
+        operations (``rvegen/mesh/improve.py``); 0 turns that off.
     interphase
         ``None`` (no interphase), one shell thickness for every population, or
         ``((name, thickness), ...)`` per population name (the others get none).
@@ -83,6 +86,7 @@ class MeshSpec:
     contact_tolerance: float = 0.01
     face_tolerance: float = 0.02
     interphase: float | tuple[tuple[str, float], ...] | None = None
+    quality_floor: float = 0.1
 
     def interphase_thickness(self, names: list[str]) -> list[float]:
         """The shell thickness of each population (0: none), in the order of ``names``.
@@ -168,6 +172,7 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         contact_tolerance=table.number("contact_tolerance", 0.01, minimum=0.0),
         face_tolerance=table.number("face_tolerance", 0.02, minimum=0.0),
         interphase=interphase,
+        quality_floor=_quality_floor(table),
     )
     table.finish()
     return spec
@@ -192,6 +197,14 @@ def _interphase(table: Any) -> float | tuple[tuple[str, float], ...] | None:
                          "packing's units), or a table of population names and thicknesses",
                          value)
     return float(value)
+
+
+def _quality_floor(table: Any) -> float:
+    value = table.number("quality_floor", 0.1, minimum=0.0)
+    if value >= 1.0:
+        raise SceneError(table.entry("quality_floor"), "an SICN in [0, 1) (0 turns the "
+                         "improvement off)", value)
+    return value
 
 
 def _fraction(table: Any, key: str, default: float) -> float:

@@ -58,6 +58,23 @@ def test_study_scene_meshes_and_certifies(seed: int) -> None:
     assert row["elements"] > 0 and row["sicn_min"] > 0.0
 
 
+#: contact beds of the study with elements below SICN 0.1 in 0.4 -> what they were
+QUALITY = {
+    102: "monosize gap bed at h = r: slivers across the gaps (0.044)",
+    147: "monosize gap bed, 10 diameters, h = r: slivers across the gaps (0.060)",
+    228: "bimodal gap bed at h = r/2: a flat element on a sphere's seam (0.005)",
+    208: "bimodal neck bed: four nodes of a sphere in one plane by its seam (SICN 4e-13)",
+}
+
+
+@pytest.mark.parametrize("seed", sorted(QUALITY))
+def test_contact_beds_have_no_element_below_sicn_01(seed: int) -> None:
+    """Gap fields at 16 x the lens and the local improvement (rvegen/mesh/improve.py)."""
+    row = robustness.run_one(seed)
+    assert row["status"] == "ok", row.get("cause")
+    assert row["sicn_min"] >= 0.1, QUALITY[seed]
+
+
 def test_a_neck_bed_meshes_and_certifies() -> None:
     """Necks between and under the grains of a small monosize bed."""
     from rvegen.pipeline import pack
