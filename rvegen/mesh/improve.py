@@ -14,20 +14,23 @@ Meshing Roundtable, 2007):
   polygon's triangulations (``m = 3`` is the 3-2 flip);
 - **2-3 flip**: two elements sharing an interior face become three around the
   segment between their far vertices;
+- **node insertion**: the elements of a cavity around the bad one (one or two
+  rings through interior faces) become one per face of the cavity's boundary,
+  joined to a new node placed where the worst of them is best;
 - **smoothing**: a node inside a volume moves to where the worst element
-  around it is best (a compass search); a node inside a sphere's surface slides
-  on that sphere. Frontal-Delaunay meshes a sphere's parameter plane the same
-  way on both sides of its seam, so the nodes next to the seam come in mirror
-  pairs, and any two pairs lie in a plane: a tetrahedron on four of them is
-  flat, and no flip removes it while they stay where they are.
+  around it is best (a compass search); a node inside a sphere's surface, or
+  inside a plane within the box (a neck's disk), slides on it. Frontal-Delaunay
+  meshes a sphere's parameter plane the same way on both sides of its seam, so
+  the nodes next to the seam come in mirror pairs, and any two pairs lie in a
+  plane: a tetrahedron on four of them is flat, and no flip removes it while
+  they stay where they are.
 
 An operation is kept only when the worst element it touches gets better, so
 the worst element of the mesh never gets worse and the passes end. Nothing on
-a curve, a plane or a periodic face moves and no boundary triangle is
-removed: the surface mesh keeps its triangles, the periodic constraints and
-the phases stay as gmsh made them. Elements stay
-in their volume (an interior edge or face has every element around it in one
-volume).
+a curve or a box face moves, and no boundary triangle is removed: the
+surfaces keep their triangles, the periodic constraints and the phases stay
+as gmsh made them. Elements stay in their volume (an interior edge or face has
+every element around it in one volume).
 """
 
 from __future__ import annotations
@@ -115,12 +118,12 @@ def _worst(points: NDArray[np.float64], slot: NDArray[np.int64], x: NDArray[np.f
 @njit(cache=True)
 def _climb(points: NDArray[np.float64], slot: NDArray[np.int64], start: NDArray[np.float64],
            step: float, inverse: NDArray[np.float64], centre: NDArray[np.float64],
-           radius: float) -> tuple[NDArray[np.float64], float]:
+           radius: float, normal: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
     """Where the worst of ``points`` (vertex ``slot[e]`` of element ``e`` being the moving
     node) is best: a compass search over 26 directions, the step halved until 1e-3 of
     the first, within 4 first steps of the start and 2,000 evaluations. With ``radius > 0``
-    each trial point is put back onto the sphere (``centre``, ``radius``): a node that
-    slides on a sphere's surface."""
+    each trial point is put back onto the sphere (``centre``, ``radius``), with a nonzero
+    ``normal`` onto the plane through ``centre``: a node that slides on its surface."""
     directions = np.empty((26, 3))
     n = 0
     for i in range(-1, 2):
@@ -139,6 +142,8 @@ def _climb(points: NDArray[np.float64], slot: NDArray[np.int64], start: NDArray[
             y = x + step * directions[d]
             if radius > 0.0:
                 y = centre + radius * (y - centre) / np.sqrt(((y - centre) ** 2).sum())
+            elif normal[0] != 0.0 or normal[1] != 0.0 or normal[2] != 0.0:
+                y = y - ((y - centre) * normal).sum() * normal
             budget -= 1
             if np.sqrt(((y - start) ** 2).sum()) > reach:
                 continue  # inverted elements get better without end as a node runs away
@@ -165,10 +170,11 @@ class Improver:
     volume: NDArray[np.int64]
     free: NDArray[np.bool_]
     boundary: NDArray[np.int64]
-    #: per node, the row of ``spheres`` it may slide on (-1: none); ``spheres`` is (k, 4):
-    #: centre and radius of each sphere surface whose nodes may move on it
+    #: per node, the row of ``surfaces`` it may slide on (-1: none); ``surfaces`` is (k, 7):
+    #: a sphere's centre and radius (then a zero normal), or a plane's point, radius 0 and
+    #: unit normal
     slide: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-    spheres: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 4)))
+    surfaces: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 7)))
     stats: dict[str, int] = field(default_factory=lambda: {
         "edge_removals": 0, "flips_23": 0, "nodes_inserted": 0, "nodes_smoothed": 0,
         "surface_nodes_slid": 0})
@@ -416,7 +422,8 @@ class Improver:
             corners = self.points[np.unique(new)]
             scale = float(np.linalg.norm(corners - corners.mean(0), axis=1).mean())
             for start in (self.points[self.tets[t]].mean(0), corners.mean(0)):
-                x, low = _climb(pts, slot, start, 0.2 * scale, _REGULAR_INV, _NOWHERE, 0.0)
+                x, low = _climb(pts, slot, start, 0.2 * scale, _REGULAR_INV, _NOWHERE, 0.0,
+                                _NOWHERE)
                 if low > old + _GAIN and (best is None or low > best[0]):
                     tets = new.copy()
                     tets[rows, slot] = -1
@@ -443,14 +450,15 @@ class Improver:
         edges = np.linalg.norm(self.points[tets[~where]] - start, axis=1)
         pts = np.ascontiguousarray(self.points[tets])
         slot = np.argmax(where, axis=1).astype(np.int64)
-        sphere = int(self.slide[node]) if node < len(self.slide) else -1
-        centre, radius = ((self.spheres[sphere, :3], float(self.spheres[sphere, 3]))
-                          if sphere >= 0 else (_NOWHERE, 0.0))
+        surface = int(self.slide[node]) if node < len(self.slide) else -1
+        centre, radius, normal = ((self.surfaces[surface, :3], float(self.surfaces[surface, 3]),
+                                   np.ascontiguousarray(self.surfaces[surface, 4:]))
+                                  if surface >= 0 else (_NOWHERE, 0.0, _NOWHERE))
         x, after = _climb(pts, slot, start, 0.2 * float(edges.min()), _REGULAR_INV,
-                          centre, radius)
+                          np.ascontiguousarray(centre), radius, normal)
         if after <= before + _GAIN:
             return False
-        if sphere >= 0:
+        if surface >= 0:
             self.stats["surface_nodes_slid"] += 1
             self.stats["nodes_smoothed"] -= 1
         self.points[node] = x
@@ -546,9 +554,9 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
         return {}
     _, triangles = gmsh.model.mesh.getElementsByType(2)
     boundary = index[np.asarray(triangles, dtype=np.int64)].reshape(-1, 3)
-    slide, spheres, surface_of = _sphere_surfaces(gmsh, index, points)
+    slide, surfaces, surface_of = _sliding_surfaces(gmsh, index, points)
     improver = Improver(points, np.concatenate(tets), np.concatenate(volumes), free, boundary,
-                        slide, spheres)
+                        slide, surfaces)
     before = improver.quality[:improver.n]
     report: dict[str, Any] = {"floor": floor, "min_before": float(before.min(initial=1.0)),
                               "below_before": int(np.sum(before < floor))}
@@ -574,32 +582,50 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
     return report
 
 
-def _sphere_surfaces(gmsh: Any, index: NDArray[np.int64], points: NDArray[np.float64]
-                     ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[int]]:
-    """The spheres the nodes inside sphere surfaces may slide on (not those on their curves).
+def _sliding_surfaces(gmsh: Any, index: NDArray[np.int64], points: NDArray[np.float64]
+                      ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[int]]:
+    """The surfaces the nodes inside them may slide on (not the nodes on their curves):
+    spheres, and planes inside the box (neck disks, cut faces between two bodies).
 
-    Each surface of OpenCASCADE type Sphere gets its centre and radius fitted to its nodes
-    (least squares; kept when every node is within 1e-9 of the radius). Returns per node
-    the row of its sphere (-1: none), the spheres (centre, radius) and their surface tags.
+    A sphere's centre and radius are fitted to its nodes (least squares), a plane's
+    point and normal likewise; a surface is kept when every node is within 1e-9 of its
+    size of the fit. Planes on the box's faces are not (periodic nodes have partners).
+    Returns per node the row of its surface (-1: none), the surfaces (centre, radius,
+    normal) and their tags.
     """
     slide = np.full(len(points), -1, dtype=np.int64)
-    spheres: list[list[float]] = []
+    rows: list[list[float]] = []
     tags: list[int] = []
+    lo, hi = points.min(axis=0), points.max(axis=0)
     for _, surface in gmsh.model.getEntities(2):
-        if gmsh.model.getType(2, surface) != "Sphere":
+        kind = gmsh.model.getType(2, surface)
+        if kind not in ("Sphere", "Plane"):
             continue
         nodes = index[np.asarray(gmsh.model.mesh.getNodes(2, surface)[0], dtype=np.int64)]
         if len(nodes) < 4:
             continue
         x = points[nodes]
-        # |x|^2 = 2 c . x + (r^2 - |c|^2): linear in c and the constant
-        system = np.c_[2.0 * x, np.ones(len(x))]
-        solution = np.linalg.lstsq(system, (x ** 2).sum(1), rcond=None)[0]
-        centre = solution[:3]
-        radius = float(np.sqrt(max(solution[3] + centre @ centre, 0.0)))
-        if not radius or np.abs(np.linalg.norm(x - centre, axis=1) - radius).max() > 1e-9 * radius:
+        size = float(np.linalg.norm(x.max(axis=0) - x.min(axis=0)))
+        if kind == "Sphere":
+            # |x|^2 = 2 c . x + (r^2 - |c|^2): linear in c and the constant
+            system = np.c_[2.0 * x, np.ones(len(x))]
+            solution = np.linalg.lstsq(system, (x ** 2).sum(1), rcond=None)[0]
+            centre = solution[:3]
+            radius = float(np.sqrt(max(solution[3] + centre @ centre, 0.0)))
+            error = np.abs(np.linalg.norm(x - centre, axis=1) - radius).max()
+            row = [*centre.tolist(), radius, 0.0, 0.0, 0.0]
+            bad = not radius or error > 1e-9 * radius
+        else:
+            centre = x.mean(axis=0)
+            normal = np.linalg.svd(x - centre)[2][-1]
+            error = np.abs((x - centre) @ normal).max()
+            on_box = np.any((np.abs(x - lo) < 1e-9 * size).all(axis=0)
+                            | (np.abs(x - hi) < 1e-9 * size).all(axis=0))
+            row = [*centre.tolist(), 0.0, *normal.tolist()]
+            bad = on_box or error > 1e-9 * size
+        if bad:
             continue
-        slide[nodes] = len(spheres)
-        spheres.append([*centre.tolist(), radius])
+        slide[nodes] = len(rows)
+        rows.append(row)
         tags.append(int(surface))
-    return slide, np.array(spheres, dtype=np.float64).reshape(-1, 4), tags
+    return slide, np.array(rows, dtype=np.float64).reshape(-1, 7), tags

@@ -244,13 +244,10 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
     elif spec.contacts == "gap":
         # elements no wider than 16 x the matrix lens across each gap: none flatter
-        # than SICN 0.1 there, and sizes from the fields, not the curves
+        # than SICN 0.1 there; sizes still extend from the curves (without, a 19-sphere
+        # bed had 30 % fewer elements and its particles' volume error grew 0.064 -> 0.075)
         finest = contact_fields(gmsh, prepared, "gap", size, 1.0, shell_fields,
-                                lens=GAP_QUALITY_LENS)
-        # sizes are not extended from the curves across the surfaces: the small circles
-        # where a cut grazes a sphere would set the size of the faces they bound (a
-        # bimodal gap bed at h = r/2: 152,866 elements, 111,799 so, min SICN 0.14 either way)
-        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+                                lens=GAP_QUALITY_LENS, extend=True)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
     elif shell_fields:

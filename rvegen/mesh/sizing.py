@@ -14,9 +14,9 @@ spheres of radii r1, r2 part as ``rho^2 / R``, ``1 / R = (1 / r1 + 1 / r2) / 2``
 With ``contact_refinement < 1`` both follow ``contact_refinement x 1.5 t``;
 measured, they multiply the elements by 2 to 5 and do not lift the worst
 element (docs/meshing_benchmarks.md). At the default 1, gap beds get the gap
-fields at ``16 t`` (``GAP_QUALITY_LENS``): elements across a gap are then no
-flatter than SICN 0.1, with fewer elements than without fields, since sizes
-then come from the fields and not from the curves; neck beds get none.
+fields at ``16 t`` (``GAP_QUALITY_LENS``), sizes still extended from the
+curves: elements across a gap are then no flatter than SICN 0.1, for 0.2 to 11 %
+more elements; neck beds get none.
 
 Contacts are grouped by their neck radius or gap and by ``R`` (within a factor
 of 2), one field per group with the group's smallest values, and
@@ -82,8 +82,8 @@ LENS_FACTOR = 1.5
 #: with ``contact_refinement = 1`` (the default) on gap beds, elements are at most this
 #: multiple of the lens's thickness: a tetrahedron whose base is ``e`` wide and whose apex
 #: is ``t`` across a gap has SICN about ``2.5 t / e``, so 16 keeps it near 0.15. Measured
-#: on gap beds of the robustness study (docs/meshing_benchmarks.md): every element at
-#: SICN >= 0.1 where 8 t left some below, and fewer elements than without fields
+#: on gap beds of the robustness study (docs/meshing.md): every element at SICN >= 0.1
+#: where 8 t left some below, for 0.2 to 11 % more elements
 GAP_QUALITY_LENS = 16.0
 
 
@@ -231,12 +231,13 @@ def install_background(gmsh: Any, fields: list[int]) -> None:
 
 def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: float,
                    factor: float = 1.0, extra: list[int] | None = None,
-                   lens: float = LENS_FACTOR) -> float:
+                   lens: float = LENS_FACTOR, extend: bool = False) -> float:
     """Install the size fields of the scene's contact effect; returns the smallest size set.
 
     ``factor`` (``mesh.contact_refinement``) scales the sizes at the contacts;
     ``lens`` is the multiple of a gap's lens thickness that elements follow;
-    ``extra`` fields (an interphase's) join the background.
+    ``extra`` fields (an interphase's) join the background. Unless ``extend``, sizes
+    are no longer extended from the curves across the surfaces.
     """
     if contacts == "neck":
         fields, finest = _neck_fields(gmsh, prepared, size, factor)
@@ -248,7 +249,8 @@ def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: fl
     if not fields:
         return size
     install_background(gmsh, fields)
-    # sizes come from the fields; extended from the curves across a surface they would
-    # spread a neck rim's size over every sphere it bounds
-    gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
+    if not extend:
+        # sizes come from the fields; extended from the curves across a surface they
+        # would spread a neck rim's size over every sphere it bounds
+        gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
     return finest
