@@ -554,7 +554,9 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
         return {}
     _, triangles = gmsh.model.mesh.getElementsByType(2)
     boundary = index[np.asarray(triangles, dtype=np.int64)].reshape(-1, 3)
-    slide, surfaces, surface_of = _sliding_surfaces(gmsh, index, points)
+    used = np.unique(np.concatenate(tets))  # free model points (size fields) have nodes too
+    slide, surfaces, surface_of = _sliding_surfaces(gmsh, index, points, points[used].min(axis=0),
+                                                    points[used].max(axis=0))
     improver = Improver(points, np.concatenate(tets), np.concatenate(volumes), free, boundary,
                         slide, surfaces)
     before = improver.quality[:improver.n]
@@ -582,7 +584,8 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
     return report
 
 
-def _sliding_surfaces(gmsh: Any, index: NDArray[np.int64], points: NDArray[np.float64]
+def _sliding_surfaces(gmsh: Any, index: NDArray[np.int64], points: NDArray[np.float64],
+                      lo: NDArray[np.float64], hi: NDArray[np.float64]
                       ) -> tuple[NDArray[np.int64], NDArray[np.float64], list[int]]:
     """The surfaces the nodes inside them may slide on (not the nodes on their curves):
     spheres, and planes inside the box (neck disks, cut faces between two bodies).
@@ -591,12 +594,11 @@ def _sliding_surfaces(gmsh: Any, index: NDArray[np.int64], points: NDArray[np.fl
     point and normal likewise; a surface is kept when every node is within 1e-9 of its
     size of the fit. Planes on the box's faces are not (periodic nodes have partners).
     Returns per node the row of its surface (-1: none), the surfaces (centre, radius,
-    normal) and their tags.
+    normal) and their tags. ``lo`` and ``hi`` are the box's corners.
     """
     slide = np.full(len(points), -1, dtype=np.int64)
     rows: list[list[float]] = []
     tags: list[int] = []
-    lo, hi = points.min(axis=0), points.max(axis=0)
     for _, surface in gmsh.model.getEntities(2):
         kind = gmsh.model.getType(2, surface)
         if kind not in ("Sphere", "Plane"):
@@ -619,8 +621,12 @@ def _sliding_surfaces(gmsh: Any, index: NDArray[np.int64], points: NDArray[np.fl
             centre = x.mean(axis=0)
             normal = np.linalg.svd(x - centre)[2][-1]
             error = np.abs((x - centre) @ normal).max()
-            on_box = np.any((np.abs(x - lo) < 1e-9 * size).all(axis=0)
-                            | (np.abs(x - hi) < 1e-9 * size).all(axis=0))
+            # on a box face: a normal along an axis, at that axis's bound (periodic copies
+            # sit within rounding of it, which for a small face exceeds 1e-9 of its size)
+            axis = int(np.argmax(np.abs(normal)))
+            reach = 1e-7 * float(hi[axis] - lo[axis])
+            on_box = (abs(abs(normal[axis]) - 1.0) < 1e-9
+                      and min(abs(centre[axis] - lo[axis]), abs(centre[axis] - hi[axis])) < reach)
             row = [*centre.tolist(), 0.0, *normal.tolist()]
             bad = on_box or error > 1e-9 * size
         if bad:

@@ -64,6 +64,8 @@ QUALITY = {
     147: "monosize gap bed, 10 diameters, h = r: slivers across the gaps (0.060)",
     228: "bimodal gap bed at h = r/2: a flat element on a sphere's seam (0.005)",
     208: "bimodal neck bed: four nodes of a sphere in one plane by its seam (SICN 4e-13)",
+    22: "monosize gap bed (0.095); nodes of a periodic face must not slide: the free points "
+        "of the size fields lie outside the box",
 }
 
 
