@@ -406,13 +406,17 @@ class Improver:
             if len(cavity) > 40:
                 break
             faces: dict[tuple[int, ...], tuple[int, int]] = {}
+            inner = []
             for u in cavity:
                 for k, face in enumerate(_FACES):
                     key = tuple(sorted(int(self.tets[u][i]) for i in face))
                     if key in faces:
                         del faces[key]
+                        inner.append(key)
                     else:
                         faces[key] = (u, k)
+            if any(self._on_boundary(key) for key in inner):
+                break  # a surface triangle inside the cavity would be lost
             new = np.array([self.tets[u] for u, _ in faces.values()])
             slot = np.array([k for _, k in faces.values()])
             pts = np.ascontiguousarray(self.points[new])
