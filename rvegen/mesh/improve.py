@@ -196,7 +196,6 @@ class Improver:
         self._extra: dict[int, list[int]] = {}
         self._faces: set[tuple[int, ...]] = set()
         self._edges: set[tuple[int, int]] = set()
-        self._region: set[int] = set()
         self.moved: set[int] = set()
         self.added: list[tuple[int, int]] = []  # new nodes: (index, volume)
         self._failed: set[int] = set()  # elements no operation improved ...
@@ -258,7 +257,6 @@ class Improver:
         for _ in range(2):
             nodes |= {int(n) for node in list(nodes) for t in self.incident(node)
                       for n in self.tets[t]}
-        self._region = nodes
         keep = np.isin(self.boundary, np.fromiter(nodes, dtype=np.int64)).any(axis=1)
         triangles = np.sort(self.boundary[keep], axis=1)
         self._faces = {tuple(int(v) for v in tri) for tri in triangles}
@@ -418,9 +416,8 @@ class Improver:
             if any(self._on_boundary(key) for key in inner):
                 break  # a surface triangle inside the cavity would be lost
             new = np.array([self.tets[u] for u, _ in faces.values()])
-            slot = np.array([k for _, k in faces.values()])
+            slot = np.array([k for _, k in faces.values()], dtype=np.int64)
             pts = np.ascontiguousarray(self.points[new])
-            slot = np.array(slot, dtype=np.int64)
             rows = np.arange(len(new))
             old = float(self.quality[cavity].min())
             corners = self.points[np.unique(new)]
@@ -438,6 +435,7 @@ class Improver:
         node = len(self.points)
         self.points = np.vstack([self.points, where])
         self.free = np.append(self.free, True)
+        self.slide = np.append(self.slide, -1)
         self.added.append((node, int(self.volume[cavity[0]])))
         tets = np.where(tets < 0, node, tets)
         self._replace(cavity, [(int(w), int(x), int(y), int(z)) for w, x, y, z in tets],
@@ -454,7 +452,7 @@ class Improver:
         edges = np.linalg.norm(self.points[tets[~where]] - start, axis=1)
         pts = np.ascontiguousarray(self.points[tets])
         slot = np.argmax(where, axis=1).astype(np.int64)
-        surface = int(self.slide[node]) if node < len(self.slide) else -1
+        surface = int(self.slide[node])
         centre, radius, normal = ((self.surfaces[surface, :3], float(self.surfaces[surface, 3]),
                                    np.ascontiguousarray(self.surfaces[surface, 4:]))
                                   if surface >= 0 else (_NOWHERE, 0.0, _NOWHERE))
@@ -462,14 +460,11 @@ class Improver:
                           np.ascontiguousarray(centre), radius, normal)
         if after <= before + _GAIN:
             return False
-        if surface >= 0:
-            self.stats["surface_nodes_slid"] += 1
-            self.stats["nodes_smoothed"] -= 1
         self.points[node] = x
         self.quality[star] = sicn(self.points[tets])
         self._dirty.update(int(v) for v in tets.ravel())
         self.moved.add(node)
-        self.stats["nodes_smoothed"] += 1
+        self.stats["surface_nodes_slid" if surface >= 0 else "nodes_smoothed"] += 1
         return True
 
     def _improve(self, t: int) -> bool:
@@ -501,8 +496,7 @@ class Improver:
             self._replace(old, new, quality)
             self.stats[kind] += 1
             return True
-        return any([self._smooth(v) for v in tet
-                    if self.free[v] or (v < len(self.slide) and self.slide[v] >= 0)])
+        return any([self._smooth(v) for v in tet if self.free[v] or self.slide[v] >= 0])
 
     def run(self, floor: float, passes: int = 8) -> None:
         """Improve the elements below SICN ``floor`` until none can be, at most ``passes``."""

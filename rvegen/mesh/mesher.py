@@ -31,6 +31,7 @@ from rvegen.mesh.improve import improve_gmsh_mesh
 from rvegen.mesh.session import gmsh_session
 from rvegen.mesh.sizing import (
     GAP_QUALITY_LENS,
+    LENS_FACTOR,
     contact_fields,
     install_background,
     interphase_fields,
@@ -237,17 +238,16 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
             gmsh, sorted(model.volume_shell), min(s.thickness for s in prepared.shells.values()),
             size)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(shell_size, size * spec.min_size_ratio))
-    if spec.contacts is not None and spec.contact_refinement < 1.0:
-        finest = contact_fields(gmsh, prepared, spec.contacts, size, spec.contact_refinement,
-                                shell_fields)
-        gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
-                                                      gmsh.option.getNumber("Mesh.MeshSizeMin")))
-    elif spec.contacts == "gap":
-        # elements no wider than 16 x the matrix lens across each gap: none flatter
-        # than SICN 0.1 there; sizes still extend from the curves (without, a 19-sphere
-        # bed had 30 % fewer elements and its particles' volume error grew 0.064 -> 0.075)
-        finest = contact_fields(gmsh, prepared, "gap", size, 1.0, shell_fields,
-                                lens=GAP_QUALITY_LENS, extend=True)
+    refine = spec.contacts is not None and spec.contact_refinement < 1.0
+    if refine or spec.contacts == "gap":
+        # by default on gap beds, elements no wider than 16 x the matrix lens across each
+        # gap: none flatter than SICN 0.1 there; sizes still extend from the curves
+        # (without, a 19-sphere bed had 30 % fewer elements and its particles' volume
+        # error grew 0.064 -> 0.075)
+        lens, extend = (LENS_FACTOR, False) if refine else (GAP_QUALITY_LENS, True)
+        finest = contact_fields(gmsh, prepared, spec.contacts, size,
+                                spec.contact_refinement if refine else 1.0, shell_fields,
+                                lens=lens, extend=extend)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
     elif shell_fields:
