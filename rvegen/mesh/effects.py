@@ -379,6 +379,36 @@ def _rim_extents(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
     return centre - half, centre + half
 
 
+def occ_start_direction(normal: NDArray) -> NDArray[np.float64]:
+    """OpenCASCADE's default X direction of an axis system with main direction ``normal``
+    (gp_Ax2): the circle where a plane cuts a sphere starts (has its vertex) at its
+    centre plus or minus this times its radius, the sign set by the side the cutting
+    solid lies on."""
+    a, b, c = np.abs(normal)
+    if b <= a and b <= c:
+        x = np.array([-normal[2], 0.0, normal[0]])
+    elif a <= b and a <= c:
+        x = np.array([0.0, -normal[2], normal[1]])
+    else:
+        x = np.array([normal[1], -normal[0], 0.0])
+    return x / np.linalg.norm(x)
+
+
+def _rim_vertices(necks: list[Neck], axis: int) -> tuple[NDArray, NDArray]:
+    """Coordinate along ``axis`` of the two points where each neck's rim may have its
+    vertex (:func:`occ_start_direction`), and the rim's radius.
+
+    A periodic face a little way from such a point leaves a curve far shorter than
+    any element between the vertex and the face's crossing (0.0012 long on seed 25
+    of the robustness study, elements of SICN 0.08 about it); the window keeps
+    them a tolerance of the rim's radius clear, as it keeps the bodies."""
+    if not necks:
+        return np.zeros(0), np.zeros(0)
+    where = np.array([[n.plane[axis] + s * n.radius * occ_start_direction(n.axis)[axis]
+                       for s in (1.0, -1.0)] for n in necks]).ravel()
+    return where, np.repeat([n.radius for n in necks], 2)
+
+
 def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
                necks: list[Neck], rank: int = 0, on_floor: NDArray | None = None,
                outer: Packing | None = None,
@@ -421,8 +451,9 @@ def _move_cuts(bodies: Packing, box: NDArray, spec: MeshSpec, report: dict,
         lo, hi = extents[axis]
         rim_lo, rim_hi = _rim_extents(necks, axis)
         shell_lo, shell_hi = _circle_extents(rims, axis)
-        args = (np.r_[lo, rim_lo, shell_lo], np.r_[hi, rim_hi, shell_hi],
-                np.r_[scale, neck_scale, rim_scale], box[0, axis],
+        vertex, vertex_scale = _rim_vertices(necks, axis)
+        args = (np.r_[lo, rim_lo, shell_lo, vertex], np.r_[hi, rim_hi, shell_hi, vertex],
+                np.r_[scale, neck_scale, rim_scale, vertex_scale], box[0, axis],
                 float(box[1, axis] - box[0, axis]), r_min, tol)
         arguments[axis] = args
         ranked = _ranked_offsets(*args, _EDGE_CANDIDATES, stay=False)

@@ -16,13 +16,14 @@ from __future__ import annotations
 import itertools
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from rvegen.mesh.effects import Prepared
+from rvegen.mesh.effects import Prepared, occ_start_direction
 from rvegen.mesh.interphase import outer_bodies
 from rvegen.mesh.poles import pole_frames
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE
@@ -92,24 +93,66 @@ def _solid(occ: Any, kind: int, center, rotation, dims, frame=None) -> int:
     return tag
 
 
-def _with_necks(occ: Any, tag: int, center, radius: float,
-                cuts: list[tuple[NDArray, NDArray]]) -> int:
-    """Cut a grown sphere flat on the radical plane of each neck (plane point, outward axis)."""
-    if not cuts:
-        return tag
+def _neck_tools(occ: Any, center, radius: float, cuts: list[tuple[NDArray, NDArray]],
+                flipped: set[int]) -> list[tuple[int, int]]:
     tools = []
-    for plane, axis in cuts:
+    for index, (plane, axis) in enumerate(cuts):
         # a cylinder just wider than the cap it removes: caps of different necks
         # barely meet, so the cut costs about the same per neck however many there are
         # (a cylinder as wide as the sphere made every tool cross every other:
         # 47 necks of a large sphere among small ones took 50 s)
         offset = float(np.dot(plane - center, axis))
-        height = radius - offset
+        height = 1.05 * (radius - offset)
         disk = np.sqrt(max(0.0, radius**2 - offset**2)) if offset >= 0.0 else radius
-        tools.append((3, occ.addCylinder(*(float(v) for v in plane),
-                                         *(float(v) for v in axis * 1.05 * height),
+        start, along = (plane + axis * height, -axis) if index in flipped else (plane, axis)
+        tools.append((3, occ.addCylinder(*(float(v) for v in start),
+                                         *(float(v) for v in along * height),
                                          1.05 * disk + 1e-3 * radius)))
-    cut, _ = occ.cut([(3, tag)], tools)
+    return tools
+
+
+def _with_necks(occ: Any, tag: int, center, radius: float,
+                cuts: list[tuple[NDArray, NDArray]],
+                clearance: Callable[[NDArray], float] | None = None,
+                report: dict[str, Any] | None = None) -> int:
+    """Cut a grown sphere flat on the radical plane of each neck (plane point, outward axis).
+
+    Each rim circle gets a vertex of its own, where OpenCASCADE starts it: at
+    ``centre +- a X`` (:func:`rvegen.mesh.effects.occ_start_direction`), the sign set by the side of the
+    cutting cylinder. A vertex a little way from where the rim crosses a box face
+    leaves a curve far shorter than any element (0.0012 on seed 25 of the
+    robustness study, elements of SICN 0.08 about it). With ``clearance`` (a
+    point's distance to the nearest box plane), a rim whose vertex is nearer a
+    plane than a quarter of its radius, and whose other start is farther, is cut
+    again from the other side (counted in ``report["rim_vertices_moved"]``).
+    """
+    if not cuts:
+        return tag
+    flipped: set[int] = set()
+    cut, _ = occ.cut([(3, tag)], _neck_tools(occ, center, radius, cuts, flipped),
+                     removeObject=clearance is None)
+    if clearance is not None and len(cut) == 1:
+        for index, (plane, axis) in enumerate(cuts):
+            offset = float(np.dot(plane - center, axis))
+            rim = np.sqrt(max(0.0, radius**2 - offset**2))
+            if rim <= 0.0:
+                continue
+            ends = [plane + sign * rim * occ_start_direction(axis) for sign in (1.0, -1.0)]
+            near = 1e-6 * radius
+            found = [bool(occ.getEntitiesInBoundingBox(*(e - near), *(e + near), 0))
+                     for e in ends]
+            if found[0] == found[1]:
+                continue  # no vertex of its own (a seam crosses the rim), or both
+            here, there = (ends[0], ends[1]) if found[0] else (ends[1], ends[0])
+            if clearance(here) < 0.25 * rim and clearance(there) > clearance(here):
+                flipped.add(index)
+        if flipped:
+            occ.remove(cut, recursive=True)
+            cut, _ = occ.cut([(3, tag)], _neck_tools(occ, center, radius, cuts, flipped))
+            if report is not None:
+                report["rim_vertices_moved"] = report.get("rim_vertices_moved", 0) + len(flipped)
+        else:
+            occ.remove([(3, tag)], recursive=True)
     if len(cut) != 1:
         raise RuntimeError(f"cutting a sphere on its neck planes gave {len(cut)} solids")
     return cut[0][1]
@@ -152,6 +195,20 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
     if prepared.shells:
         reach = np.maximum(reach, bounding_radius(outer_bodies(bodies, prepared.shells)))
     frames = pole_frames(prepared)
+    box, periodic = prepared.box, bodies.periodic
+    length = box[1] - box[0]
+
+    def clearance(point: NDArray) -> float:
+        """Distance to the nearest box plane (through the periodic images)."""
+        gaps = []
+        for axis in range(3):
+            if periodic[axis]:
+                off = (point[axis] - box[0, axis]) % length[axis]
+                gaps.append(min(off, length[axis] - off))
+            else:
+                gaps.append(float(np.min(np.abs(point[axis] - box[:, axis]))))
+        return float(min(gaps))
+
     main = gmsh.model.getCurrent()
     tools: list[tuple[int, int]] = []
     owner: dict[int, int] = {}
@@ -169,7 +226,7 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
                 base = _solid(occ, int(bodies.kind[k]), bodies.center[k], bodies.rotation[k],
                               bodies.dims[k], frames[k])
                 base = _with_necks(occ, base, bodies.center[k], float(bodies.dims[k, 0]),
-                                   cuts.get(k, []))
+                                   cuts.get(k, []), clearance, prepared.report)
                 solids, codes = [base], [k]
                 if k in prepared.shells:
                     solids.append(_shell_solid(occ, prepared, k, base, frames[k], float(reach[k])))

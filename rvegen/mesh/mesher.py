@@ -19,6 +19,7 @@ from rvegen.errors import StageError
 from rvegen.mesh.convex import convex_surfaces
 from rvegen.mesh.effects import Prepared, prepare
 from rvegen.mesh.extract import Extracted, extract
+from rvegen.mesh.features import feature_fields
 from rvegen.mesh.geometry import (
     Model,
     add_physical_groups,
@@ -33,6 +34,7 @@ from rvegen.mesh.sizing import (
     GAP_QUALITY_LENS,
     LENS_FACTOR,
     contact_fields,
+    gap_sizes,
     install_background,
     interphase_fields,
 )
@@ -238,6 +240,17 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
             gmsh, sorted(model.volume_shell), min(s.thickness for s in prepared.shells.values()),
             size)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(shell_size, size * spec.min_size_ratio))
+    clock = time.perf_counter()
+    # the model's small features get sizes of their own wherever a quality floor is asked
+    feature, feature_size, feature_report = (
+        feature_fields(gmsh, size, (lambda points: gap_sizes(prepared, size, points))
+                       if spec.contacts == "gap" else None)
+        if spec.quality_floor > 0 else ([], size, {}))
+    timings["features"] = time.perf_counter() - clock
+    if feature:
+        shell_fields = shell_fields + feature
+        gmsh.option.setNumber("Mesh.MeshSizeMin", min(feature_size,
+                                                      gmsh.option.getNumber("Mesh.MeshSizeMin")))
     refine = spec.contacts is not None and spec.contact_refinement < 1.0
     if refine or spec.contacts == "gap":
         # by default on gap beds, elements no wider than 16 x the matrix lens across each
@@ -288,7 +301,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                                                  for p in np.unique(extracted.phase)},
                           "quality": quality, "effects": prepared.report,
                           "surface_flips": flipped.get("flips", 0),
-                          "improvement": improved,
+                          "improvement": improved, "small_features": feature_report,
                           "n_solids_with_images": model.n_images})
     return result
 

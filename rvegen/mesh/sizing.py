@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
 
-__all__ = ["contact_fields"]
+__all__ = ["contact_fields", "gap_sizes"]
 
 
 def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]:
@@ -195,6 +195,22 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
         fields.append(_size_field(gmsh, distance,
                                   f"{lens * factor!r} * ({g!r} + D * D / {r!r})"))
     return fields, finest
+
+
+def gap_sizes(prepared: Prepared, size: float, points: NDArray) -> NDArray[np.float64]:
+    """The size the default gap fields (``GAP_QUALITY_LENS`` x the lens) ask at ``points``
+    (``size`` where no gap is near), through the periodic images."""
+    middle, gap, radius = _gap_pairs(prepared, size)
+    out = np.full(len(points), float(size))
+    if not len(gap) or not len(points):
+        return out
+    length = prepared.box[1] - prepared.box[0]
+    for k in range(len(gap)):
+        delta = np.asarray(points, float) - middle[k]
+        delta -= np.where(prepared.bodies.periodic, length * np.round(delta / length), 0.0)
+        lens = GAP_QUALITY_LENS * (gap[k] + (delta**2).sum(axis=1) / radius[k])
+        out = np.minimum(out, lens)
+    return out
 
 
 #: elements in an interphase are at most this many times its thickness (a layer a third

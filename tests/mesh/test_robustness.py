@@ -66,12 +66,17 @@ QUALITY = {
     208: "bimodal neck bed: four nodes of a sphere in one plane by its seam (SICN 4e-13)",
     22: "monosize gap bed (0.095); nodes of a periodic face must not slide: the free points "
         "of the size fields lie outside the box",
+    69: "bimodal neck bed (0.007): a sphere's seam 0.004 above the floor beside its floor "
+        "disc, two top-face circles 0.004 apart (small features, rvegen/mesh/features.py)",
+    149: "monosize neck bed (0.004): a rim's vertex 0.002 from a seam's crossing, a face "
+         "circle 0.007 from a box edge (small features)",
 }
 
 
 @pytest.mark.parametrize("seed", sorted(QUALITY))
 def test_contact_beds_have_no_element_below_sicn_01(seed: int) -> None:
-    """Gap fields at 16 x the lens and the local improvement (rvegen/mesh/improve.py)."""
+    """Gap fields at 16 x the lens, sizes at the model's small features and the local
+    improvement (rvegen/mesh/improve.py)."""
     row = robustness.run_one(seed)
     assert row["status"] == "ok", row.get("cause")
     assert row["sicn_min"] >= 0.1, QUALITY[seed]
