@@ -85,7 +85,7 @@ def _samples(gmsh: Any, tag: int, spacing: float) -> tuple[NDArray, NDArray, flo
 
 
 def _closest(gmsh: Any, a: int, b: int, ta: float, tb: float, step_a: float, step_b: float
-             ) -> tuple[NDArray, NDArray]:
+             ) -> tuple[NDArray, NDArray, float, float]:
     """The closest approach of curves ``a`` and ``b`` near parameters ``ta`` and ``tb``.
 
     Zooms in twice on the closest pair of 33 x 33 points within a parameter step of
@@ -139,7 +139,7 @@ def _curves_near_planes(gmsh: Any, surfaces: list[int], boxes: NDArray, curves: 
     with (a sphere's seam skimming the floor beside a floor disc): the midpoint of the
     closest approach, its width, and the lens radius ``R`` in ``w + s^2 / R`` from the
     samples either side (infinite where the curve ends first)."""
-    corners = {s: set() for s in surfaces}
+    corners: dict[int, set[int]] = {s: set() for s in surfaces}
     for c in curves:
         for s in gmsh.model.getAdjacencies(1, c)[0]:
             if int(s) in corners:
@@ -180,11 +180,11 @@ def _curves_near_planes(gmsh: Any, surfaces: list[int], boxes: NDArray, curves: 
             foot = point - (point @ normal - offset) * normal
             if not gmsh.model.isInside(2, surface, foot):
                 continue
-            lens = np.inf
+            lens = float(np.inf)
             for reach_out in (2.0, 4.0, 8.0):  # the parting, far enough to be measured
                 for side in (-reach_out, reach_out):
-                    u = float(np.clip(t + side * float(steps[i]), lo_c, hi_c))
-                    q = np.asarray(gmsh.model.getValue(1, c, [u]), float)
+                    at = float(np.clip(t + side * float(steps[i]), lo_c, hi_c))
+                    q = np.asarray(gmsh.model.getValue(1, c, [at]), float)
                     along = float(np.linalg.norm(q - point))
                     apart = abs(float(q @ normal) - offset)
                     if along > 2.0 * width and apart > width:
