@@ -138,13 +138,16 @@ def _with_necks(occ: Any, tag: int, center, radius: float,
             if rim <= 0.0:
                 continue
             ends = [plane + sign * rim * occ_start_direction(axis) for sign in (1.0, -1.0)]
-            near = 1e-6 * radius
+            clear = [clearance(e) for e in ends]
+            if min(clear) >= 0.25 * rim or abs(clear[0] - clear[1]) <= 1e-9 * radius:
+                continue  # both starts clear of the faces, or both alike: nothing to gain
+            near = 1e-6 * radius  # (a query scans the scratch model: only where it pays)
             found = [bool(occ.getEntitiesInBoundingBox(*(e - near), *(e + near), 0))
                      for e in ends]
             if found[0] == found[1]:
                 continue  # no vertex of its own (a seam crosses the rim), or both
-            here, there = (ends[0], ends[1]) if found[0] else (ends[1], ends[0])
-            if clearance(here) < 0.25 * rim and clearance(there) > clearance(here):
+            here, there = (clear[0], clear[1]) if found[0] else (clear[1], clear[0])
+            if here < 0.25 * rim and there > here:
                 flipped.add(index)
         if flipped:
             occ.remove(cut, recursive=True)
