@@ -45,6 +45,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from rvegen.mesh.sizing import size_classes, size_field
+
 __all__ = ["feature_fields", "small_features"]
 
 #: a curve, or two curves' closest approach, narrower than this share of ``h`` is a feature
@@ -334,24 +336,21 @@ def feature_fields(gmsh: Any, size: float,
     if not binding.any():
         return [], size, report
     report["narrowest"] = float(widths[binding].min())
-    field = gmsh.model.mesh.field
+    centres, sizes, point = centres[binding], sizes[binding], point[binding]
+    lenses = np.where(point, 1.0, np.maximum(lenses[binding], FEATURE_FLOOR * size))
+    key = size_classes(sizes) * 64 + np.where(point, -1.0, size_classes(lenses))
     fields = []
-    lenses = np.where(point, 1.0, np.maximum(lenses, FEATURE_FLOOR * size))
-    key = np.floor(np.log2(sizes / sizes[binding].min())) * 64 + np.where(
-        point, -1.0, np.floor(np.log2(lenses / lenses[binding].min())))
-    for level in np.unique(key[binding]):
-        members = binding & (key == level)
+    for level in np.unique(key):
+        members = key == level
         least = float(sizes[members].min())
         tags = [gmsh.model.occ.addPoint(*(float(v) for v in c)) for c in centres[members]]
         gmsh.model.occ.synchronize()
-        distance = field.add("Distance")
-        field.setNumbers(distance, "PointsList", tags)
-        sized = field.add("MathEval")
+        distance = gmsh.model.mesh.field.add("Distance")
+        gmsh.model.mesh.field.setNumbers(distance, "PointsList", tags)
         if point[members][0]:
-            expression = f"{least!r} + {FEATURE_GRADING!r} * F{distance}"
+            expression = f"{least!r} + {FEATURE_GRADING!r} * D"
         else:  # a lens: CLOSE_SIZE x its thickness w + D^2 / R
             lens = float(lenses[members].min())
-            expression = f"{least!r} + {CLOSE_SIZE / lens!r} * F{distance} * F{distance}"
-        field.setString(sized, "F", expression)
-        fields.append(sized)
-    return fields, float(sizes[binding].min()), report
+            expression = f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"
+        fields.append(size_field(gmsh, distance, expression))
+    return fields, float(sizes.min()), report

@@ -247,8 +247,8 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                        if spec.contacts == "gap" else None)
         if spec.quality_floor > 0 else ([], size, {}))
     timings["features"] = time.perf_counter() - clock
+    extra_fields = shell_fields + feature  # the interphase's and the small features' sizes
     if feature:
-        shell_fields = shell_fields + feature
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(feature_size,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
     refine = spec.contacts is not None and spec.contact_refinement < 1.0
@@ -259,12 +259,12 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         # error grew 0.064 -> 0.075)
         lens, extend = (LENS_FACTOR, False) if refine else (GAP_QUALITY_LENS, True)
         finest = contact_fields(gmsh, prepared, spec.contacts, size,
-                                spec.contact_refinement if refine else 1.0, shell_fields,
+                                spec.contact_refinement if refine else 1.0, extra_fields,
                                 lens=lens, extend=extend)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
-    elif shell_fields:
-        install_background(gmsh, shell_fields)
+    elif extra_fields:
+        install_background(gmsh, extra_fields)
     swept: list[float] = []  # volume the straightened quadratic edges may have moved
     flipped: dict[str, int] = {}
     improved: dict[str, Any] = {}

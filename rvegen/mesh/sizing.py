@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
 
-__all__ = ["contact_fields", "gap_sizes"]
+__all__ = ["contact_fields", "gap_sizes", "size_classes", "size_field"]
 
 
 def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]:
@@ -87,7 +87,7 @@ LENS_FACTOR = 1.5
 GAP_QUALITY_LENS = 16.0
 
 
-def _size_field(gmsh: Any, distance: int, expression: str) -> int:
+def size_field(gmsh: Any, distance: int, expression: str) -> int:
     """A MathEval field of the distance field ``distance`` (``D`` in ``expression``)."""
     field = gmsh.model.mesh.field
     tag = field.add("MathEval")
@@ -95,7 +95,7 @@ def _size_field(gmsh: Any, distance: int, expression: str) -> int:
     return tag
 
 
-def _classes(values: NDArray) -> NDArray:
+def size_classes(values: NDArray) -> NDArray:
     """Values within a factor of 2 share a class."""
     return np.floor(np.log2(values / values.min()))
 
@@ -115,7 +115,7 @@ def _neck_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> t
     tags = np.array(sorted(rims))
     a = np.array([rims[t][0] for t in tags])
     lens = np.array([rims[t][1] for t in tags])
-    key = _classes(a) * 64 + _classes(lens)
+    key = size_classes(a) * 64 + size_classes(lens)
     fields, finest = [], size
     for level in np.unique(key):
         members = key == level
@@ -125,7 +125,7 @@ def _neck_fields(gmsh: Any, prepared: Prepared, size: float, factor: float) -> t
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "CurvesList", tags[members].tolist())
         gmsh.model.mesh.field.setNumber(distance, "Sampling", 32)
-        fields.append(_size_field(gmsh, distance, f"{s_rim!r} + {LENS_FACTOR * factor!r} * "
+        fields.append(size_field(gmsh, distance, f"{s_rim!r} + {LENS_FACTOR * factor!r} * "
                                                   f"(2 * {a_min!r} * D + D * D) / {r_min!r}"))
     return fields, finest
 
@@ -178,7 +178,7 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
     box, periodic = prepared.box, prepared.bodies.periodic
     length = box[1] - box[0]
     fields, finest = [], size
-    key = _classes(gap) * 64 + _classes(radius)
+    key = size_classes(gap) * 64 + size_classes(radius)
     for level in np.unique(key):
         members = key == level
         g, r = float(gap[members].min()), float(radius[members].min())
@@ -192,7 +192,7 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
         finest = min(finest, s_min)
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
-        fields.append(_size_field(gmsh, distance,
+        fields.append(size_field(gmsh, distance,
                                   f"{lens * factor!r} * ({g!r} + D * D / {r!r})"))
     return fields, finest
 
