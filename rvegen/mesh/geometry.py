@@ -47,6 +47,8 @@ class Model:
     volume_shell: set[int] = field(default_factory=set)
     #: bodies in the packing: while the model is built, a shell of body k is ``n_bodies + k``
     n_bodies: int = 0
+    #: parts of the matrix cut off from its main part within the box (volumes of their own)
+    matrix_pockets: int = 0
 
 
 def _rotation_axis_angle(matrix: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
@@ -507,9 +509,79 @@ def _build_glued(gmsh: Any, prepared: Prepared, tools: list[tuple[int, int]],
     on_box = {face for faces in _faces(gmsh, box).values() for face in faces}
     faces = [face for _, face in gmsh.model.getEntities(2)
              if uses.get(face, 0) == 0 or (uses[face] == 1 and face not in on_box)]
-    matrix = gmsh.model.addDiscreteEntity(3, -1, faces)
-    model.volume_particle[matrix] = -1
-    model.cad_volume[matrix] = float(np.prod(size)) - sum(model.cad_volume.values())
+    solid = float(np.prod(size)) - sum(model.cad_volume.values())
+    for k, component in enumerate(_matrix_components(gmsh, faces, {f for f in faces
+                                                                    if uses.get(f, 0) == 0})):
+        matrix = gmsh.model.addDiscreteEntity(3, -1, component)
+        model.volume_particle[matrix] = -1
+        # the matrix phase's CAD volume (the box's less the pieces') is carried by its
+        # main component; the pockets' share of it is not computed apart
+        model.cad_volume[matrix] = solid if k == 0 else 0.0
+        if k:
+            model.matrix_pockets += 1
+
+
+def _matrix_components(gmsh: Any, faces: list[int], uncovered: set[int]) -> list[list[int]]:
+    """The matrix's faces split by the connected parts of the matrix they bound, the main
+    part first.
+
+    Within the box the matrix need not be connected: a sphere that crosses three faces
+    near a corner, outside it, cuts the corner's tip off from the rest (seed 80 of the
+    robustness study: a pocket of 1.6e-4 at a corner, bounded by three box faces and the
+    sphere), and so can necked spheres about a closed void. One discrete volume with two
+    parts is meshed by neither HXT ("some volumes of the BRep were not found") nor
+    Delaunay (no elements), so each part is a volume of its own.
+
+    Faces joined by a curve bound the same part (shells). A shell with a part of a box
+    face (``uncovered``) is a part's outer boundary; a shell of piece faces alone is
+    either a cluster of pieces in the matrix (its bounding box is theirs) or a void they
+    close (they reach beyond it), a part of its own. Clusters join the part whose outer
+    boundary's bounding box is the smallest that holds theirs.
+    """
+    index = {f: k for k, f in enumerate(faces)}
+    parent = list(range(len(faces)))
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    first_on: dict[int, int] = {}
+    for f in faces:
+        for _, curve in gmsh.model.getBoundary([(2, f)], oriented=False):
+            k = first_on.setdefault(abs(int(curve)), index[f])
+            parent[root(index[f])] = root(k)
+    shells: dict[int, list[int]] = {}
+    for f in faces:
+        shells.setdefault(root(index[f]), []).append(f)
+    if len(shells) == 1:
+        return [faces]
+
+    def bounds(dim: int, tags: Any) -> NDArray:
+        b = np.array([gmsh.model.getBoundingBox(dim, int(t)) for t in tags], float).reshape(-1, 6)
+        return np.r_[b[:, :3].min(axis=0), b[:, 3:].max(axis=0)]
+
+    outer, clusters = [], []
+    for shell in shells.values():
+        box = bounds(2, shell)
+        pad = 1e-6 * float(np.max(np.abs(box), initial=1.0))
+        if uncovered.intersection(shell):
+            outer.append((box, shell))
+            continue
+        pieces = {int(v) for f in shell for v in gmsh.model.getAdjacencies(2, f)[0]}
+        reach = bounds(3, sorted(pieces)) if pieces else box
+        closes_void = bool(np.any(reach[:3] < box[:3] - pad) or np.any(reach[3:] > box[3:] + pad))
+        (outer if closes_void else clusters).append((box, shell))
+    outer.sort(key=lambda item: -float(np.prod(item[0][3:] - item[0][:3])))
+    parts = [list(shell) for _, shell in outer]
+    for box, shell in clusters:
+        holding = [k for k, (o, _) in enumerate(outer)
+                   if np.all(o[:3] <= box[:3]) and np.all(o[3:] >= box[3:])]
+        best = min(holding, key=lambda k: float(np.prod(outer[k][0][3:] - outer[k][0][:3])),
+                   default=0)
+        parts[best].extend(shell)
+    return parts
 
 
 def _groups(centres: NDArray, most: int) -> list[NDArray]:

@@ -302,7 +302,8 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                           "quality": quality, "effects": prepared.report,
                           "surface_flips": flipped.get("flips", 0),
                           "improvement": improved, "small_features": feature_report,
-                          "n_solids_with_images": model.n_images})
+                          "n_solids_with_images": model.n_images,
+                          "matrix_pockets": model.matrix_pockets})
     return result
 
 

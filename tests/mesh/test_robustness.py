@@ -523,3 +523,32 @@ def test_netgen_optimiser_on_a_gap_bed_gets_no_embedded_centres_and_meshes() -> 
                                report["phase_names"])
     assert certificate.ok, certificate.failures
     assert report["quality"]["minSICN"]["min"] > 0.1  # measured: 0.161
+
+
+@pytest.mark.parametrize("contacts", ["gap", "neck"])
+def test_a_corner_tip_cut_off_by_a_sphere_is_a_matrix_volume_of_its_own(contacts: str) -> None:
+    """A sphere crossing the three faces at a corner, the corner itself outside it, leaves
+    the corner's tip a part of the matrix apart from the rest (seed 80 of the robustness
+    study failed in HXT: "some volumes of the BRep were not found")."""
+    from rvegen.packing import SPHERE
+
+    r, e, length = 1.0, 0.65, 4.0  # r / sqrt(3) < e < r / sqrt(2): all three edges cut
+    centres = np.array([[length - e] * 3, [1.6, 1.6, 1.6]])
+    packing = Packing(np.array([[0.0] * 3, [length] * 3]), np.ones(3, dtype=bool),
+                      np.full(2, SPHERE), centres, np.tile(np.eye(3), (2, 1, 1)),
+                      np.full((2, 3), r), np.zeros(2, dtype=np.int64), ["spheres"])
+    result = mesh_packing(packing, parse_mesh({"size": 0.3, "contacts": contacts,
+                                               "face_tolerance": 0.0, "formats": ["vtu"]}))
+    report = result.report
+    # the corner's tip outside the sphere: the box corner, cut off by the three edge cuts
+    assert report["matrix_pockets"] == 1
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    assert certificate.ok, certificate.failures
+    # the tip is meshed: matrix elements beyond the sphere, within e of the corner
+    phase0 = result.extracted.volume_cells[result.extracted.phase == 0][:, :4]
+    centroid = result.extracted.points[phase0].mean(axis=1)
+    corner = np.full(3, length)
+    tip = (np.linalg.norm(centroid - (corner - e), axis=1) > r) & np.all(centroid > length - e, axis=1)
+    assert tip.sum() > 0
