@@ -86,16 +86,16 @@ def _samples(gmsh: Any, tag: int, spacing: float) -> tuple[NDArray, NDArray, flo
     return xyz, t, length
 
 
-def _closest(gmsh: Any, a: int, b: int, ta: float, tb: float, step_a: float, step_b: float
-             ) -> tuple[NDArray, NDArray, float, float]:
+def _closest(gmsh: Any, a: int, b: int, ta: float, tb: float, step_a: float, step_b: float,
+             bounds: dict[int, tuple[float, float]]) -> tuple[NDArray, NDArray, float, float]:
     """The closest approach of curves ``a`` and ``b`` near parameters ``ta`` and ``tb``.
 
     Zooms in twice on the closest pair of 33 x 33 points within a parameter step of
     each (alternating projections creep along near-tangent curves, and
     OpenCASCADE projects on the untrimmed curve)."""
     for _ in range(3):
-        ua = np.clip(ta + step_a * np.linspace(-1.0, 1.0, 33), *_range(gmsh, a))
-        ub = np.clip(tb + step_b * np.linspace(-1.0, 1.0, 33), *_range(gmsh, b))
+        ua = np.clip(ta + step_a * np.linspace(-1.0, 1.0, 33), *bounds[a])
+        ub = np.clip(tb + step_b * np.linspace(-1.0, 1.0, 33), *bounds[b])
         pa = np.asarray(gmsh.model.getValue(1, a, ua), float).reshape(-1, 3)
         pb = np.asarray(gmsh.model.getValue(1, b, ub), float).reshape(-1, 3)
         gaps = np.linalg.norm(pa[:, None] - pb[None], axis=2)
@@ -106,14 +106,15 @@ def _closest(gmsh: Any, a: int, b: int, ta: float, tb: float, step_a: float, ste
 
 
 def _lens_radius(gmsh: Any, a: int, b: int, on_a: NDArray, ta: float, tb: float,
-                 step_a: float, step_b: float, width: float) -> float:
+                 step_a: float, step_b: float, width: float,
+                 bounds: dict[int, tuple[float, float]]) -> float:
     """How fast curves ``a`` and ``b`` part from their closest approach: ``R`` in
     ``t(s) = w + s^2 / R``, from their distance two sample steps either side (the
     smaller ``R`` of the two sides; infinite if neither side can be measured)."""
     out = np.inf
-    lo, hi = _range(gmsh, a)
+    lo, hi = bounds[a]
     for steps in (2.0, 4.0, 8.0):  # far enough along that the parting is measurable
-        ub = np.clip(tb + step_b * steps * np.linspace(-2.0, 2.0, 257), *_range(gmsh, b))
+        ub = np.clip(tb + step_b * steps * np.linspace(-2.0, 2.0, 257), *bounds[b])
         pb = np.asarray(gmsh.model.getValue(1, b, ub), float).reshape(-1, 3)
         for side in (-steps, steps):
             u = float(np.clip(ta + side * step_a, lo, hi))
@@ -128,14 +129,37 @@ def _lens_radius(gmsh: Any, a: int, b: int, on_a: NDArray, ta: float, tb: float,
     return out
 
 
-def _range(gmsh: Any, curve: int) -> tuple[float, float]:
-    lo, hi = gmsh.model.getParametrizationBounds(1, curve)
-    return float(lo[0]), float(hi[0])
+def _closest_samples(pairs: NDArray, xyz: NDArray, tags: NDArray, ends: dict[int, set[int]]
+                     ) -> list[tuple[int, int, float, int, int]]:
+    """For each pair of curves (``a < b``) that share no vertex and have samples in
+    ``pairs`` (sample indices), the closest such samples: ``(a, b, gap, i on a, j on b)``."""
+    if not len(pairs):
+        return []
+    pairs = pairs[tags[pairs[:, 0]] != tags[pairs[:, 1]]]
+    swap = tags[pairs[:, 0]] > tags[pairs[:, 1]]
+    pairs[swap] = pairs[swap][:, ::-1]
+    a, b = tags[pairs[:, 0]], tags[pairs[:, 1]]
+    span = int(tags.max()) + 1
+    key = a * span + b
+    by_vertex: dict[int, list[int]] = {}
+    for c, vs in ends.items():
+        for v in vs:
+            by_vertex.setdefault(v, []).append(c)
+    meeting = [min(c, d) * span + max(c, d) for cs in by_vertex.values()
+               for c in cs for d in cs if c != d]  # curves that meet at a vertex: a corner
+    keep = ~np.isin(key, np.asarray(meeting, np.int64))
+    pairs, key = pairs[keep], key[keep]
+    gap = np.linalg.norm(xyz[pairs[:, 0]] - xyz[pairs[:, 1]], axis=1)
+    order = np.lexsort((gap, key))
+    first = order[np.r_[True, key[order][1:] != key[order][:-1]]] if len(order) else order
+    return [(int(tags[pairs[m, 0]]), int(tags[pairs[m, 1]]), float(gap[m]), int(pairs[m, 0]),
+             int(pairs[m, 1])) for m in first]
 
 
 def _curves_near_planes(gmsh: Any, surfaces: list[int], boxes: NDArray, curves: list[int],
                         ends: dict[int, set[int]], xyz: NDArray, tags: NDArray, params: NDArray,
-                        steps: NDArray, reach: float, tree: Any
+                        steps: NDArray, reach: float, tree: Any,
+                        bounds: dict[int, tuple[float, float]]
                         ) -> list[tuple[NDArray, float, float]]:
     """Where a curve passes closer than ``reach`` to a plane face it shares no vertex
     with (a sphere's seam skimming the floor beside a floor disc): the midpoint of the
@@ -171,7 +195,7 @@ def _curves_near_planes(gmsh: Any, surfaces: list[int], boxes: NDArray, curves: 
             if c not in best or distance[i] < distance[best[c]]:
                 best[c] = int(i)
         for c, i in best.items():
-            lo_c, hi_c = _range(gmsh, c)
+            lo_c, hi_c = bounds[c]
             t, step = float(params[i]), float(steps[i])
             for _ in range(3):  # zoom in on the closest approach
                 u = np.clip(t + step * np.linspace(-1.0, 1.0, 33), lo_c, hi_c)
@@ -216,10 +240,12 @@ def small_features(gmsh: Any, size: float, share: float = FEATURE_SHARE
     vertex = {int(v): np.asarray(gmsh.model.getValue(0, int(v), []), float)
               for _, v in gmsh.model.getEntities(0)}
     points, owner, along, spacing = [], [], [], []
+    bounds: dict[int, tuple[float, float]] = {}  # each curve's parameter range
     centres, widths, kinds, lenses = [], [], [], []
     short = 0
     for c in curves:
         xyz, t, length = _samples(gmsh, c, _SPACING * size)
+        bounds[c] = (float(t[0]), float(t[-1]))
         points.append(xyz)
         owner.append(np.full(len(xyz), c))
         along.append(t)
@@ -237,20 +263,10 @@ def small_features(gmsh: Any, size: float, share: float = FEATURE_SHARE
         tags = np.concatenate(owner)
         params, steps = np.concatenate(along), np.concatenate(spacing)
         tree = cKDTree(xyz)
-        pairs = tree.query_pairs(reach, output_type="ndarray")
-        if len(pairs):
-            pairs = pairs[tags[pairs[:, 0]] != tags[pairs[:, 1]]]
-        best: dict[tuple[int, int], tuple[float, int, int]] = {}
-        for i, j in pairs:
-            a, b = int(tags[i]), int(tags[j])
-            if ends[a] & ends[b]:
-                continue  # they meet at a vertex: a corner, not a feature
-            key = (a, b) if a < b else (b, a)
-            gap = float(np.linalg.norm(xyz[i] - xyz[j]))
-            if key not in best or gap < best[key][0]:
-                best[key] = (gap, i if tags[i] == key[0] else j, j if tags[i] == key[0] else i)
-        for (a, b), (gap, i, j) in best.items():
-            back, near, ta, tb = _closest(gmsh, a, b, params[i], params[j], steps[i], steps[j])
+        best = _closest_samples(tree.query_pairs(reach, output_type="ndarray"), xyz, tags, ends)
+        for a, b, gap, i, j in best:
+            back, near, ta, tb = _closest(gmsh, a, b, params[i], params[j], steps[i], steps[j],
+                                          bounds)
             width = min(gap, float(np.linalg.norm(back - near)))
             if width < reach:
                 close += 1
@@ -262,7 +278,7 @@ def small_features(gmsh: Any, size: float, share: float = FEATURE_SHARE
                 at_end = any(min(np.linalg.norm(vertex[v] - back), np.linalg.norm(vertex[v] - near))
                              < width for v in tips)
                 lens = np.inf if at_end else _lens_radius(gmsh, a, b, back, ta, tb, steps[i],
-                                                          steps[j], width)
+                                                          steps[j], width, bounds)
                 # a parting that cannot be measured (the curves end first) is a point feature
                 kinds.append(CLOSE_CURVES if np.isfinite(lens) else SHORT_CURVE)
                 lenses.append(min(lens, LENS_CAP * size))
@@ -276,31 +292,35 @@ def small_features(gmsh: Any, size: float, share: float = FEATURE_SHARE
             for v in ends[c]:
                 touching.setdefault(v, set()).update(up)
         corners = {v for c in curves if len(ends[c]) == 2 for v in ends[c]}
+        candidates: dict[int, list[int]] = {}  # surface index -> vertices near its box
         for v, p in vertex.items():
             if v not in corners:
                 continue  # a closed curve's own vertex: the curve is smooth there
             inside = np.all((boxes[:, :3] - reach <= p) & (p <= boxes[:, 3:] + reach), axis=1)
-            for k in np.flatnonzero(inside):
-                surface = surfaces[k]
-                if surface in touching.get(v, ()):
+            for index in np.flatnonzero(inside):
+                if surfaces[index] not in touching.get(v, ()):
+                    candidates.setdefault(int(index), []).append(v)
+        for slot, listed in candidates.items():
+            surface = surfaces[slot]
+            at = np.array([vertex[v] for v in listed])
+            try:  # the projection is on the untrimmed surface: kept only if on the face
+                feet = np.asarray(gmsh.model.getClosestPoint(2, surface, at.ravel())[0],
+                                  float).reshape(-1, 3)
+            except Exception:  # noqa: BLE001 - OpenCASCADE cannot project on some surfaces
+                continue
+            gaps = np.linalg.norm(feet - at, axis=1)
+            for m in np.flatnonzero(gaps < reach):
+                if not gmsh.model.isInside(2, surface, feet[m]):
                     continue
-                try:  # the projection is on the untrimmed surface: keep it only if on the face
-                    foot = np.asarray(gmsh.model.getClosestPoint(2, surface, p)[0], float)
-                    if not gmsh.model.isInside(2, surface, foot):
-                        continue
-                except Exception:  # noqa: BLE001 - OpenCASCADE cannot project on some surfaces
-                    continue
-                width = float(np.linalg.norm(foot - p))
-                if width < reach:
-                    near_surface += 1
-                    centres.append(0.5 * (p + foot))
-                    widths.append(width)
-                    kinds.append(SHORT_CURVE)
-                    lenses.append(np.inf)
+                near_surface += 1
+                centres.append(0.5 * (at[m] + feet[m]))
+                widths.append(float(gaps[m]))
+                kinds.append(SHORT_CURVE)
+                lenses.append(np.inf)
     near_plane = 0
     if surfaces and points:
         for feature in _curves_near_planes(gmsh, surfaces, boxes, curves, ends, xyz, tags,
-                                           params, steps, reach, tree):
+                                           params, steps, reach, tree, bounds):
             near_plane += 1
             centres.append(feature[0])
             widths.append(feature[1])

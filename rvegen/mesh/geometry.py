@@ -562,7 +562,8 @@ def _matrix_components(gmsh: Any, faces: list[int], uncovered: set[int]) -> list
         b = np.array([gmsh.model.getBoundingBox(dim, int(t)) for t in tags], float).reshape(-1, 6)
         return np.r_[b[:, :3].min(axis=0), b[:, 3:].max(axis=0)]
 
-    outer, clusters = [], []
+    outer: list[tuple[NDArray, list[int]]] = []
+    clusters: list[tuple[NDArray, list[int]]] = []
     for shell in shells.values():
         box = bounds(2, shell)
         pad = 1e-6 * float(np.max(np.abs(box), initial=1.0))
