@@ -29,8 +29,10 @@ Curves that meet at a vertex are not a feature (their corner angle is what it
 is; refining does not change it). Elements at a point feature are at most
 ``SHORT_SIZE`` times its width, at two curves' closest approach ``CLOSE_SIZE``
 times it, and grow by ``FEATURE_GRADING`` per unit of distance from there: a
-Distance field on free model points (not part of the mesh) through a MathEval
-field, evaluated in gmsh, one per group of sizes within a factor of 2. Features
+Distance field on free model points (not part of the mesh) through a Threshold
+field at point features (a linear ramp, evaluated natively: 27 MathEval fields
+cost 3 x the volume meshing of seed 43 of the robustness study) and a MathEval
+field at lenses, evaluated in gmsh, one per group of sizes within a factor of 2. Features
 whose size would be ``h`` or more set nothing. Widths below ``FEATURE_FLOOR * h``
 are taken as that (OpenCASCADE's vertex tolerance leaves pairs 1e-7 apart that
 no mesh should resolve). The mesher installs these fields whenever
@@ -45,7 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rvegen.mesh.sizing import size_classes, size_field
+from rvegen.mesh.sizing import ramp_field, size_classes, size_field
 
 __all__ = ["feature_fields", "small_features"]
 
@@ -368,9 +370,8 @@ def feature_fields(gmsh: Any, size: float,
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", tags)
         if point[members][0]:
-            expression = f"{least!r} + {FEATURE_GRADING!r} * D"
+            fields.append(ramp_field(gmsh, distance, least, FEATURE_GRADING, size))
         else:  # a lens: CLOSE_SIZE x its thickness w + D^2 / R
             lens = float(lenses[members].min())
-            expression = f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"
-        fields.append(size_field(gmsh, distance, expression))
+            fields.append(size_field(gmsh, distance, f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"))
     return fields, float(sizes.min()), report

@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
 
-__all__ = ["contact_fields", "gap_sizes", "size_classes", "size_field"]
+__all__ = ["contact_fields", "gap_sizes", "ramp_field", "size_classes", "size_field"]
 
 
 def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]:
@@ -92,6 +92,21 @@ def size_field(gmsh: Any, distance: int, expression: str) -> int:
     field = gmsh.model.mesh.field
     tag = field.add("MathEval")
     field.setString(tag, "F", expression.replace("D", f"F{distance}"))
+    return tag
+
+
+def ramp_field(gmsh: Any, distance: int, least: float, grading: float, size: float) -> int:
+    """``least + grading * D`` of the distance field ``distance`` up to ``size``, nothing
+    beyond: a Threshold field, evaluated natively (the same MathEval costs 3 x gmsh's
+    whole volume meshing of seed 43 of the robustness study when 27 such fields are asked)."""
+    field = gmsh.model.mesh.field
+    tag = field.add("Threshold")
+    field.setNumber(tag, "InField", distance)
+    field.setNumber(tag, "SizeMin", least)
+    field.setNumber(tag, "SizeMax", size)
+    field.setNumber(tag, "DistMin", 0.0)
+    field.setNumber(tag, "DistMax", max(size - least, 0.0) / grading)
+    field.setNumber(tag, "StopAtDistMax", 1)
     return tag
 
 
