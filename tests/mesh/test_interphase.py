@@ -407,3 +407,20 @@ def test_a_thin_interphase_gets_elements_to_match_it() -> None:
     assert np.median(edges) <= 3.0 * 0.04 * 1.2
     assert result.report["quality"]["minSICN"]["min"] >= 0.1
     assert _certify(result).ok
+
+
+@pytest.mark.parametrize("thickness, seed", [(0.2, 5), (0.2, 7), (0.1, 7)])
+def test_random_cells_whose_interphases_meet_narrowly_have_no_flat_element(thickness, seed) -> None:
+    """Random cells of the interphase study (pipelines/interphase_study.py) with interphases
+    meeting at rim angles below 30 degrees: SICN 0.061, 0.013 and 0.060 (6, 2 and 29
+    elements below 0.1) before the local improvement and the small-feature sizes."""
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "pipelines"))
+    from interphase_study import _mesh, random_cell
+
+    result, _, certificate = _mesh(random_cell(seed), {"relative_size": 0.4,
+                                                       "interphase": thickness})
+    assert certificate.ok, certificate.failures
+    assert result.report["effects"]["interphase"]["narrow_meetings"]
+    assert result.report["quality"]["minSICN"]["min"] >= 0.1
