@@ -303,6 +303,7 @@ def test_ellipsoids_and_cones_with_interphases_mesh_periodic_and_certified() -> 
                                report["volume_tolerance"], report["phase_names"])
     assert certificate.ok, certificate.failures
     assert set(np.unique(result.extracted.phase)) == {0, 1, 2, 3, 4}
+    assert report["quality"]["minSICN"]["min"] >= 0.1  # 0.129 measured
 
 
 # --- an effective property ------------------------------------------------------------
