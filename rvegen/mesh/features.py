@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rvegen.mesh.sizing import ramp_field, size_classes, size_field
+from rvegen.mesh.sizing import periodic_copies, ramp_field, size_classes, size_field
 
 __all__ = ["feature_fields", "small_features"]
 
@@ -336,14 +336,21 @@ def small_features(gmsh: Any, size: float, share: float = FEATURE_SHARE
 
 
 def feature_fields(gmsh: Any, size: float,
-                   other: Callable[[NDArray], NDArray] | None = None
+                   other: Callable[[NDArray], NDArray] | None = None,
+                   cell: tuple[NDArray, NDArray] | None = None
                    ) -> tuple[list[int], float, dict[str, Any]]:
     """Size fields at the model's small features; returns the fields, the finest size set,
     and a report (features found, those that set a size, the narrowest width).
 
     ``other`` gives the sizes other fields already ask at given points (the gap
     beds' lens fields): two curves' approach where they ask no more than twice its
-    own size is left to them (it is the same lens, seen where a face cuts it)."""
+    own size is left to them (it is the same lens, seen where a face cuts it).
+
+    With ``cell`` (the box and its periodic axes), a feature whose sizes reach a periodic
+    face is repeated at its periodic images (``periodic_copies`` in the report): a face
+    and its image are meshed alike (gmsh copies the master's mesh), and a feature on one
+    side only, such as a curve 0.006 long where a neck's rim crosses the face (seed 43 of
+    the robustness study), must size both."""
     centres, widths, kinds, lenses, counts = small_features(gmsh, size)
     report: dict[str, Any] = dict(counts)
     widths = np.maximum(widths, FEATURE_FLOOR * size)
@@ -362,10 +369,23 @@ def feature_fields(gmsh: Any, size: float,
     lenses = np.where(point, 1.0, np.maximum(lenses[binding], FEATURE_FLOOR * size))
     key = size_classes(sizes) * 64 + np.where(point, -1.0, size_classes(lenses))
     fields = []
+    copies = 0
     for level in np.unique(key):
         members = key == level
         least = float(sizes[members].min())
-        tags = [gmsh.model.occ.addPoint(*(float(v) for v in c)) for c in centres[members]]
+        if point[members][0]:
+            reach = (size - least) / FEATURE_GRADING
+        else:
+            reach = float(np.sqrt((size - least) * float(lenses[members].min()) / CLOSE_SIZE))
+        at = list(centres[members])
+        if cell is not None:
+            box, periodic = cell
+            length = box[1] - box[0]
+            for c in centres[members]:
+                extra = periodic_copies(c, np.full(3, reach), box, periodic, length)[1:]
+                at += [c + shift for shift in extra]
+                copies += len(extra)
+        tags = [gmsh.model.occ.addPoint(*(float(v) for v in c)) for c in at]
         gmsh.model.occ.synchronize()
         distance = gmsh.model.mesh.field.add("Distance")
         gmsh.model.mesh.field.setNumbers(distance, "PointsList", tags)
@@ -374,4 +394,5 @@ def feature_fields(gmsh: Any, size: float,
         else:  # a lens: CLOSE_SIZE x its thickness w + D^2 / R
             lens = float(lenses[members].min())
             fields.append(size_field(gmsh, distance, f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"))
+    report["periodic_copies"] = copies
     return fields, float(sizes.min()), report

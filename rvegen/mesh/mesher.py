@@ -244,7 +244,8 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     # the model's small features get sizes of their own wherever a quality floor is asked
     feature, feature_size, feature_report = (
         feature_fields(gmsh, size, (lambda points: gap_sizes(prepared, size, points))
-                       if spec.contacts == "gap" else None)
+                       if spec.contacts == "gap" else None,
+                       (prepared.box, prepared.bodies.periodic))
         if spec.quality_floor > 0 else ([], size, {}))
     timings["features"] = time.perf_counter() - clock
     extra_fields = shell_fields + feature  # the interphase's and the small features' sizes

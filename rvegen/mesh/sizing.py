@@ -34,7 +34,8 @@ from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
 
-__all__ = ["contact_fields", "gap_sizes", "ramp_field", "size_classes", "size_field"]
+__all__ = ["contact_fields", "gap_sizes", "periodic_copies", "ramp_field", "size_classes",
+           "size_field"]
 
 
 def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]:
@@ -46,7 +47,7 @@ def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]
     for neck in prepared.necks:
         lens = _lens_radius(float(radius[neck.first]), float(radius[neck.second]))
         half = neck.radius * np.sqrt(np.maximum(0.0, 1.0 - neck.axis**2)) + 1e-6 * neck.radius
-        for shift in _copies(neck.plane, half, box, periodic, length):
+        for shift in periodic_copies(neck.plane, half, box, periodic, length):
             lo, hi = neck.plane - half + shift, neck.plane + half + shift
             for _, tag in gmsh.model.getEntitiesInBoundingBox(*lo, *hi, 1):
                 a, r = found.get(int(tag), (np.inf, np.inf))
@@ -63,8 +64,10 @@ def _lens_radius(r1: Any, r2: Any) -> Any:
     return 2.0 / (1.0 / r1 + 1.0 / r2)
 
 
-def _copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
-            length: NDArray) -> list[NDArray]:
+def periodic_copies(centre: NDArray, half: NDArray, box: NDArray, periodic: NDArray,
+                    length: NDArray) -> list[NDArray]:
+    """The shifts by whole periods (zero first) that bring a box ``centre +- half`` that
+    crosses a periodic face to the other side of the box."""
     shifts = [np.zeros(3)]
     for axis in np.flatnonzero(periodic):
         extra = []
@@ -200,7 +203,7 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
         reach = np.full(3, np.sqrt(r * size / (lens * factor)))  # where the lens reaches h
         points = []
         for centre in middle[members]:
-            for shift in _copies(centre, reach, box, periodic, length):
+            for shift in periodic_copies(centre, reach, box, periodic, length):
                 points.append(gmsh.model.occ.addPoint(*(float(v) for v in centre + shift)))
         gmsh.model.occ.synchronize()
         s_min = min(size, lens * g * factor)

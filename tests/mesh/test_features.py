@@ -124,3 +124,34 @@ def test_without_the_fields_that_place_has_a_flat_element(gmsh_session) -> None:
     centre = 1.0 - (RADIUS + 0.002 / np.sqrt(2.0)) / np.sqrt(2.0)
     _model(gmsh, centre)
     assert _worst_near(gmsh, _expected(centre)[2], 0.2, [], 0.0) < 0.1
+
+
+def test_a_feature_by_a_periodic_face_sizes_its_image_too(gmsh_session) -> None:
+    """gmsh meshes a periodic face as a copy of its master, so a feature on one side only
+    (a short curve where a neck's rim crosses the face: seed 43 of the robustness study,
+    SICN 0.050 -> 0.076) must be sized on both: its points are repeated at the images."""
+    gmsh = gmsh_session
+    gap = 0.002
+    centre = 1.0 - (RADIUS + gap / np.sqrt(2.0)) / np.sqrt(2.0)
+    _model(gmsh, centre)
+    _, _, middle = _expected(centre)
+    box = np.array([[0.0] * 3, [1.0] * 3])
+
+    def points(fields: list[int]) -> np.ndarray:
+        found = []
+        for tag in range(1, max(fields) + 1):
+            if gmsh.model.mesh.field.getType(tag) == "Distance":
+                for p in gmsh.model.mesh.field.getNumbers(tag, "PointsList"):
+                    found.append(gmsh.model.getValue(0, int(p), []))
+        return np.array(found)
+
+    alone, _, report = feature_fields(gmsh, 0.2)
+    assert report["periodic_copies"] == 0
+    assert not np.any(np.linalg.norm(points(alone) - (middle - [0, 1, 0]), axis=1) < 1e-3)
+    for tag in alone:
+        gmsh.model.mesh.field.remove(tag)
+    fields, _, report = feature_fields(gmsh, 0.2, cell=(box, np.array([False, True, True])))
+    assert report["periodic_copies"] >= 3
+    at = points(fields)
+    for shift in ([0, 1, 0], [0, 0, 1], [0, 1, 1]):  # across y = 1, z = 1 and the edge
+        assert np.min(np.linalg.norm(at - (middle - np.array(shift)), axis=1)) < 1e-3
