@@ -47,7 +47,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rvegen.mesh.sizing import periodic_copies, ramp_field, size_classes, size_field
+from rvegen.mesh.sizing import point_distance, ramp_field, size_classes, size_field
 
 __all__ = ["feature_fields", "small_features"]
 
@@ -373,26 +373,14 @@ def feature_fields(gmsh: Any, size: float,
     for level in np.unique(key):
         members = key == level
         least = float(sizes[members].min())
-        if point[members][0]:
-            reach = (size - least) / FEATURE_GRADING
-        else:
-            reach = float(np.sqrt((size - least) * float(lenses[members].min()) / CLOSE_SIZE))
-        at = list(centres[members])
-        if cell is not None:
-            box, periodic = cell
-            length = box[1] - box[0]
-            for c in centres[members]:
-                extra = periodic_copies(c, np.full(3, reach), box, periodic, length)[1:]
-                at += [c + shift for shift in extra]
-                copies += len(extra)
-        tags = [gmsh.model.occ.addPoint(*(float(v) for v in c)) for c in at]
-        gmsh.model.occ.synchronize()
-        distance = gmsh.model.mesh.field.add("Distance")
-        gmsh.model.mesh.field.setNumbers(distance, "PointsList", tags)
-        if point[members][0]:
-            fields.append(ramp_field(gmsh, distance, least, FEATURE_GRADING, size))
-        else:  # a lens: CLOSE_SIZE x its thickness w + D^2 / R
-            lens = float(lenses[members].min())
-            fields.append(size_field(gmsh, distance, f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"))
+        lens = float(lenses[members].min())
+        # where the sizes reach h: a ramp least + g D, or a lens CLOSE_SIZE x (w + D^2 / R)
+        reach = ((size - least) / FEATURE_GRADING if point[members][0]
+                 else float(np.sqrt((size - least) * lens / CLOSE_SIZE)))
+        distance, added = point_distance(gmsh, centres[members], reach, cell)
+        copies += added
+        fields.append(ramp_field(gmsh, distance, least, FEATURE_GRADING, size)
+                      if point[members][0] else
+                      size_field(gmsh, distance, f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"))
     report["periodic_copies"] = copies
     return fields, float(sizes.min()), report

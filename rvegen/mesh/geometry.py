@@ -510,15 +510,14 @@ def _build_glued(gmsh: Any, prepared: Prepared, tools: list[tuple[int, int]],
     faces = [face for _, face in gmsh.model.getEntities(2)
              if uses.get(face, 0) == 0 or (uses[face] == 1 and face not in on_box)]
     solid = float(np.prod(size)) - sum(model.cad_volume.values())
-    for k, component in enumerate(_matrix_components(gmsh, faces, {f for f in faces
-                                                                    if uses.get(f, 0) == 0})):
+    components = _matrix_components(gmsh, faces, {f for f in faces if uses.get(f, 0) == 0})
+    model.matrix_pockets = len(components) - 1
+    for k, component in enumerate(components):
         matrix = gmsh.model.addDiscreteEntity(3, -1, component)
         model.volume_particle[matrix] = -1
         # the matrix phase's CAD volume (the box's less the pieces') is carried by its
         # main component; the pockets' share of it is not computed apart
         model.cad_volume[matrix] = solid if k == 0 else 0.0
-        if k:
-            model.matrix_pockets += 1
 
 
 def _matrix_components(gmsh: Any, faces: list[int], uncovered: set[int]) -> list[list[int]]:

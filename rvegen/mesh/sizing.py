@@ -34,8 +34,8 @@ from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
 
-__all__ = ["contact_fields", "gap_sizes", "periodic_copies", "ramp_field", "size_classes",
-           "size_field"]
+__all__ = ["contact_fields", "gap_sizes", "periodic_copies", "point_distance", "ramp_field",
+           "size_classes", "size_field"]
 
 
 def _rim_curves(gmsh: Any, prepared: Prepared) -> dict[int, tuple[float, float]]:
@@ -88,6 +88,26 @@ LENS_FACTOR = 1.5
 #: on gap beds of the robustness study (docs/meshing.md): every element at SICN >= 0.1
 #: where 8 t left some below, for 0.2 to 11 % more elements
 GAP_QUALITY_LENS = 16.0
+
+
+def point_distance(gmsh: Any, centres: NDArray, reach: float,
+                   cell: tuple[NDArray, NDArray] | None = None) -> tuple[int, int]:
+    """A Distance field to free model points at ``centres`` (not part of the mesh) and, with
+    ``cell`` (the box and its periodic axes), at the periodic images of those whose sizes
+    reach ``reach`` across a periodic face; returns the field and the images added."""
+    points, copies = [], 0
+    for centre in centres:
+        shifts = [np.zeros(3)]
+        if cell is not None:
+            box, periodic = cell
+            shifts = periodic_copies(centre, np.full(3, reach), box, periodic, box[1] - box[0])
+        copies += len(shifts) - 1
+        for shift in shifts:
+            points.append(gmsh.model.occ.addPoint(*(float(v) for v in centre + shift)))
+    gmsh.model.occ.synchronize()
+    distance = gmsh.model.mesh.field.add("Distance")
+    gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
+    return distance, copies
 
 
 def size_field(gmsh: Any, distance: int, expression: str) -> int:
@@ -193,23 +213,16 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
     middle, gap, radius = _gap_pairs(prepared, size)
     if not len(gap):
         return [], size
-    box, periodic = prepared.box, prepared.bodies.periodic
-    length = box[1] - box[0]
+    cell = (prepared.box, prepared.bodies.periodic)
     fields, finest = [], size
     key = size_classes(gap) * 64 + size_classes(radius)
     for level in np.unique(key):
         members = key == level
         g, r = float(gap[members].min()), float(radius[members].min())
-        reach = np.full(3, np.sqrt(r * size / (lens * factor)))  # where the lens reaches h
-        points = []
-        for centre in middle[members]:
-            for shift in periodic_copies(centre, reach, box, periodic, length):
-                points.append(gmsh.model.occ.addPoint(*(float(v) for v in centre + shift)))
-        gmsh.model.occ.synchronize()
+        reach = float(np.sqrt(r * size / (lens * factor)))  # where the lens reaches h
+        distance, _ = point_distance(gmsh, middle[members], reach, cell)
         s_min = min(size, lens * g * factor)
         finest = min(finest, s_min)
-        distance = gmsh.model.mesh.field.add("Distance")
-        gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
         fields.append(size_field(gmsh, distance,
                                   f"{lens * factor!r} * ({g!r} + D * D / {r!r})"))
     return fields, finest
