@@ -42,15 +42,14 @@ def min_image(d, length):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach):
+def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi):
     """Spheres touching the sphere ``(p, r)`` within ``eps``; returns their count.
 
     ``ids`` gets their rows, ``pos`` their centres in the periodic image nearest
-    ``p``, ``reach`` the contact distances ``r + r_k``.
+    ``p``, ``reach`` the contact distances ``r + r_k``; ``lo`` and ``hi`` are
+    scratch (3 each).
     """
     params, shape, head, nxt, ent, counters, stamp = grid
-    lo = np.empty(3)
-    hi = np.empty(3)
     for i in range(3):
         lo[i] = p[i] - r - eps
         hi[i] = p[i] + r + eps
@@ -85,13 +84,6 @@ def unit_normals(p, pos, n, out, distance):
         distance[k] = d
         for i in range(3):
             out[k, i] /= d
-
-
-@nb.njit(cache=True, error_model="numpy")
-def _normals(p, pos, n):
-    normals = np.empty((n, 3))
-    unit_normals(p, pos, n, normals, np.empty(n))
-    return normals
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -142,6 +134,12 @@ def decide(p, pos, n, v):
 
 @nb.njit(cache=True, error_model="numpy")
 def decide_with(p, pos, n, v, need):
+    """:func:`decide_into` with its own scratch."""
+    return decide_into(p, pos, n, v, need, np.empty((n, 3)), np.empty(n))
+
+
+@nb.njit(cache=True, error_model="numpy")
+def decide_into(p, pos, n, v, need, normals, distance):
     """:func:`decide` among the motions that keep support ``need`` (``-1``: any).
 
     The first-order judgement cannot tell apart motions whose paths leave
@@ -149,8 +147,9 @@ def decide_with(p, pos, n, v, need):
     two of three supports whose normals are coplanar: the kernel asks again
     with ``need`` set to the support the first choice would have run into.
     Falling is then excluded, and so are rolls that do not keep ``need``.
+    ``normals`` and ``distance`` are scratch for at least ``n`` supports.
     """
-    normals = _normals(p, pos, n)
+    unit_normals(p, pos, n, normals, distance)
     v[0], v[1], v[2] = 0.0, 0.0, -1.0
     if need < 0 and _feasible(normals, n, v, -1, -1):
         return FALL, -1, -1

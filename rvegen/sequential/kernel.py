@@ -43,8 +43,7 @@ from rvegen.sequential.contacts import (
     ROLL1,
     ROLL2,
     STABLE,
-    decide,
-    decide_with,
+    decide_into,
     det3,
     find_contacts,
     min_image,
@@ -60,19 +59,22 @@ _ENTRY_TOL = 1e-12
 _MAX_REROUTES = 12
 #: a further perturbation in the same drop turns by the golden angle
 _GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
+#: columns of an obstacle row: x, y, z, R^2, limit^2, touching, gap at the start
+_OBSTACLE_COLUMNS = 7
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _fall(p, r, cen, rad, grid, buf, ids, n_contacts):
+def _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi):
     """Drop ``p`` vertically onto the highest sphere below it, or the floor.
 
     Layers of cells are scanned from the top; the scan stops once no lower
     layer can hold a higher contact. Spheres in ``ids[:n_contacts]`` (the
     ones being left) are skipped. Returns the row hit, or -1 for the floor.
+    ``lo`` and ``hi`` are scratch.
     """
     params, shape, head, nxt, ent, counters, stamp = grid
-    lo = np.array([p[0] - r, p[1] - r, 0.0])
-    hi = np.array([p[0] + r, p[1] + r, 0.0])
+    lo[0], lo[1], lo[2] = p[0] - r, p[1] - r, 0.0
+    hi[0], hi[1], hi[2] = p[0] + r, p[1] + r, 0.0
     half = 0.5 * params[2]
     counters[1] += 1
     mark = counters[1]
@@ -123,27 +125,27 @@ def _arc_circle(p, support, az, circle):
 @nb.njit(cache=True, error_model="numpy")
 def _ring_circle(p, a, b, v, az, circle):
     """Circle of centres touching two supports; returns ``(phi0, s, psi_end)``."""
-    e = b - a
-    e /= math.sqrt(e[0] ** 2 + e[1] ** 2 + e[2] ** 2)
-    t = (p[0] - a[0]) * e[0] + (p[1] - a[1]) * e[1] + (p[2] - a[2]) * e[2]
-    g = a + t * e
-    w = p - g
-    rho = math.sqrt(w[0] ** 2 + w[1] ** 2 + w[2] ** 2)
-    up = np.array([-e[2] * e[0], -e[2] * e[1], 1.0 - e[2] * e[2]])
-    beta = math.sqrt(up[0] ** 2 + up[1] ** 2 + up[2] ** 2)
+    e0, e1, e2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
+    norm = math.sqrt(e0 ** 2 + e1 ** 2 + e2 ** 2)
+    e0, e1, e2 = e0 / norm, e1 / norm, e2 / norm
+    t = (p[0] - a[0]) * e0 + (p[1] - a[1]) * e1 + (p[2] - a[2]) * e2
+    g0, g1, g2 = a[0] + t * e0, a[1] + t * e1, a[2] + t * e2
+    w0, w1, w2 = p[0] - g0, p[1] - g1, p[2] - g2
+    rho = math.sqrt(w0 ** 2 + w1 ** 2 + w2 ** 2)
+    u0, u1, u2 = -e2 * e0, -e2 * e1, 1.0 - e2 * e2
+    beta = math.sqrt(u0 ** 2 + u1 ** 2 + u2 ** 2)
     if beta < 1e-9 or rho < 1e-300:
         return 0.0, 0.0, -1.0
-    up /= beta
-    side = np.array([e[1] * up[2] - e[2] * up[1], e[2] * up[0] - e[0] * up[2],
-                     e[0] * up[1] - e[1] * up[0]])
-    circle[0:3] = g
-    circle[3:6] = side
-    circle[6:9] = up
+    u0, u1, u2 = u0 / beta, u1 / beta, u2 / beta
+    s0, s1, s2 = e1 * u2 - e2 * u1, e2 * u0 - e0 * u2, e0 * u1 - e1 * u0
+    circle[0], circle[1], circle[2] = g0, g1, g2
+    circle[3], circle[4], circle[5] = s0, s1, s2
+    circle[6], circle[7], circle[8] = u0, u1, u2
     circle[9] = rho
-    phi0 = math.atan2(w[0] * up[0] + w[1] * up[1] + w[2] * up[2],
-                      w[0] * side[0] + w[1] * side[1] + w[2] * side[2])
-    tangent = -math.sin(phi0) * side + math.cos(phi0) * up
-    along = v[0] * tangent[0] + v[1] * tangent[1] + v[2] * tangent[2]
+    phi0 = math.atan2(w0 * u0 + w1 * u1 + w2 * u2, w0 * s0 + w1 * s1 + w2 * s2)
+    sin0, cos0 = math.sin(phi0), math.cos(phi0)
+    along = (v[0] * (-sin0 * s0 + cos0 * u0) + v[1] * (-sin0 * s1 + cos0 * u1)
+             + v[2] * (-sin0 * s2 + cos0 * u2))
     if abs(along) > 1e-10:
         s = 1.0 if along > 0 else -1.0
     else:
@@ -171,21 +173,20 @@ def _release_height(p, a, b):
 
 @nb.njit(cache=True, error_model="numpy")
 def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a, skip_b, ids,
-                    n_contacts):
-    """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2, touching)``.
+                    n_contacts, lo, hi, obstacles):
+    """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2, touching, gap)``.
 
     ``R`` is the contact distance; ``limit`` the squared distance below which
     the stepped search declares a contact: ``R^2``, or for a sphere touching
     (or overlapping) at the start, its present squared distance, so that only
     a deeper overlap counts. ``touching`` is the index into ``ids`` of a sphere
-    touching at the start, ``-1`` for the others.
+    touching at the start, ``-1`` for the others; ``gap`` is the distance from
+    the start ``p`` to the contact sphere, ``|p - c| - R``. The rows go to ``obstacles``,
+    or to a larger copy of it when it is full (returned with the count).
     """
     params, shape, head, nxt, ent, counters, stamp = grid
-    lo = np.empty(3)
-    hi = np.empty(3)
     arc_bounds(circle, phi0, s, psi_end, r, lo, hi)
     count = grid_query(lo, hi, params, shape, head, nxt, ent, counters, stamp, buf)
-    obstacles = np.empty((2 * count + 16, 6))
     n = 0
     for q in range(count):
         k = buf[q]
@@ -217,7 +218,7 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
                 if not near_circle(circle, dx, dy, dz, contact):
                     continue
                 if n == obstacles.shape[0]:
-                    grown = np.empty((2 * n, 6))
+                    grown = np.empty((2 * n, _OBSTACLE_COLUMNS))
                     grown[:n] = obstacles
                     obstacles = grown
                 row = obstacles[n]
@@ -225,8 +226,9 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
                 row[3] = contact * contact
                 row[4] = row[3]
                 row[5] = touching
+                now = (p[0] - row[0]) ** 2 + (p[1] - row[1]) ** 2 + (p[2] - row[2]) ** 2
+                row[6] = math.sqrt(now) - contact
                 if touching >= 0:
-                    now = (p[0] - row[0]) ** 2 + (p[1] - row[1]) ** 2 + (p[2] - row[2]) ** 2
                     row[4] = min(row[3], now) * (1.0 - 1e-12)
                 n += 1
     return obstacles, n
@@ -234,7 +236,15 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
 
 @nb.njit(cache=True, error_model="numpy")
 def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
-    """Travel angle of the first event in closed form; returns ``(psi, is_floor)``."""
+    """Travel angle of the first event in closed form; returns ``(psi, is_floor)``.
+
+    Obstacles are solved nearest first and the search stops at the first one
+    that cannot be reached before the event found so far: a chord is never
+    longer than its arc, so reaching an obstacle whose contact sphere is
+    ``gap`` away from the start takes a travel of at least ``gap / rho``.
+    The rest could only give later roots, so the result is the same as
+    solving every obstacle. Column 6 of ``obstacles`` is overwritten.
+    """
     psi = psi_end
     floor = False
     psi_floor = height_crossing(circle, r, phi0, s, 0.0, psi_end)
@@ -244,7 +254,17 @@ def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
         crossing = height_crossing(circle, z, phi0, s, _PSI_MIN, psi_end)
         if crossing < psi:
             psi, floor = crossing, False
-    for m in range(n_obs):
+    rho = circle[9]
+    for _ in range(n_obs):
+        m = -1
+        nearest = math.inf
+        for k in range(n_obs):
+            if obstacles[k, 6] < nearest:
+                nearest, m = obstacles[k, 6], k
+        # a generous margin on the bound: rounding can only cost a solve, never skip a root
+        if m < 0 or nearest > rho * psi * (1.0 + 1e-9) + 1e-9 * (rho + r):
+            break
+        obstacles[m, 6] = math.inf
         A, B, C = obstacle_coefficients(circle, obstacles[m, :3])
         hit = first_entry(A, B, C + obstacles[m, 3], phi0, s, _PSI_MIN, psi)
         if hit < psi:
@@ -350,6 +370,16 @@ def _polish(p, pos, reach, n, work):
 
 
 @nb.njit(cache=True, error_model="numpy")
+def trial_scratch():
+    """Scratch arrays of one trial, allocated once and reused by every drop of a batch."""
+    return (np.empty(3), np.empty(MAX_CONTACTS, dtype=np.int64), np.empty((MAX_CONTACTS, 3)),
+            np.empty(MAX_CONTACTS), np.empty(3), np.empty(10), np.empty(2),
+            (np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3)),
+            np.empty(3), np.empty(3), np.empty((MAX_CONTACTS, 3)), np.empty(MAX_CONTACTS),
+            np.empty((64, _OBSTACLE_COLUMNS)))
+
+
+@nb.njit(cache=True, error_model="numpy")
 def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts):
     """Drop one sphere of radius ``r`` at ``(x, y)``; its resting centre goes to ``out``.
 
@@ -357,31 +387,33 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     radians. ``counts`` accumulates ``[events, apex perturbations]``.
     Returns ``OK``, ``FLOOR_REST``, ``TOO_MANY_EVENTS`` or ``DEGENERATE``.
     """
+    return drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out,
+                     counts, trial_scratch())
+
+
+@nb.njit(cache=True, error_model="numpy")
+def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts,
+              scratch):
+    """:func:`drop_trial` with the scratch arrays of :func:`trial_scratch`."""
     params = grid[0]
-    p = np.array([x, y, z_start])
-    ids = np.empty(MAX_CONTACTS, dtype=np.int64)
-    pos = np.empty((MAX_CONTACTS, 3))
-    reach = np.empty(MAX_CONTACTS)
-    v = np.empty(3)
-    circle = np.empty(10)
-    stops = np.empty(2)
-    work = (np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3))
+    p, ids, pos, reach, v, circle, stops, work, lo, hi, normals, distance, obstacles = scratch
+    p[0], p[1], p[2] = x, y, z_start
     n_contacts = 0
     state = FALL
     fresh = False
     for _ in range(max_events):
         counts[0] += 1
         if state == FALL:
-            _fall(p, r, cen, rad, grid, buf, ids, n_contacts)
+            _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi)
             if p[2] <= r:
                 p[2] = r
                 out[:] = p
                 return FLOOR_REST
             fresh = False
         if not fresh:
-            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
+            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi)
         fresh = False
-        state, a, b = decide(p, pos, n_contacts, v)
+        state, a, b = decide_into(p, pos, n_contacts, v, -1, normals, distance)
         if state == STABLE:
             out[:] = p
             return OK
@@ -407,7 +439,8 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             else:
                 return DEGENERATE
             obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid,
-                                               buf, ids[a], skip_b, ids, n_contacts)
+                                               buf, ids[a], skip_b, ids, n_contacts, lo, hi,
+                                               obstacles)
             if step > 0.0:
                 psi, floor = _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
                                             stops[:n_stop], step)
@@ -426,7 +459,8 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             elif state == CREST:
                 turn += math.pi  # the other way along the crest
             else:  # the same first-order velocity, another path: keep the blocker
-                state, a, b = decide_with(p, pos, n_contacts, v, blocker)
+                state, a, b = decide_into(p, pos, n_contacts, v, blocker, normals,
+                                          distance)
                 if state == STABLE:
                     out[:] = p
                     return OK
@@ -442,7 +476,7 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
             out[:] = p
             return FLOOR_REST
         if step == 0.0:
-            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach)
+            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi)
             if 0 < n_contacts <= 3:
                 _polish(p, pos, reach, n_contacts, work)
             fresh = True
@@ -469,15 +503,16 @@ def deposit_batch(cen, rad, phase, state, grid, buf, radii, phases, drops, azimu
     out = np.empty(3)
     best = np.empty(3)
     counts = np.zeros(2, dtype=np.int64)
+    scratch = trial_scratch()
     for item in range(radii.shape[0]):
         r = radii[item]
         best_z = math.inf
         best_floor = False
         for t in range(trials):
             z_start = max(settings[6], r) + r + 1e-9 * r
-            status = drop_trial(drops[item, t, 0] * params[3], drops[item, t, 1] * params[4],
-                                r, azimuths[item, t], z_start, cen, rad, grid, buf, step,
-                                max_events, eps * r, out, counts)
+            status = drop_with(drops[item, t, 0] * params[3], drops[item, t, 1] * params[4],
+                               r, azimuths[item, t], z_start, cen, rad, grid, buf, step,
+                               max_events, eps * r, out, counts, scratch)
             if status == OK or status == FLOOR_REST:
                 if out[2] < best_z:
                     best_z = out[2]
