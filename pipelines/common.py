@@ -35,20 +35,21 @@ def bimodal(n_large: float, n_small: float, r_large: float = 2.0, r_small: float
             {"name": "small", "radius": r_small, "number_fraction": n_small}]
 
 
-def pack_once(raw: dict[str, Any]):
-    """Pack a raw scene; returns (packing, stats, seconds)."""
+def pack_once(raw: dict[str, Any], lanes: int = 1):
+    """Pack a raw scene on ``lanes`` speculative lanes (default one core); (packing, stats, seconds)."""
     from rvegen.scene import parse_scene
     from rvegen.sequential.deposition import deposit
 
     scene = parse_scene(raw)
     started = time.perf_counter()
-    packing, stats = deposit(scene.container, scene.populations, scene.packing)
+    packing, stats = deposit(scene.container, scene.populations, scene.packing, lanes=lanes)
     return packing, stats, time.perf_counter() - started
 
 
 def warm_up() -> None:
     """Compile (or load) the kernels before anything is timed."""
     pack_once(bed_scene((10, 10, 6), monosize(), seed=0))
+    pack_once(bed_scene((50, 50, 3), monosize(), seed=0), lanes=2)
     pack_once(bed_scene((10, 10, 6), monosize(), seed=0, rolling="step", step_angle=0.1))
 
 

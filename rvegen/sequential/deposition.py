@@ -23,6 +23,8 @@ __all__ = ["DepositionStats", "deposit"]
 BATCH = 1024
 CONTACT_EPS = 1e-9
 MAX_EVENTS = 400
+#: speculative lanes used by default, at most
+MAX_LANES = 4
 
 
 @dataclass
@@ -46,6 +48,11 @@ class DepositionStats:
         Kept spheres that rest on the floor.
     seconds
         Wall-clock time of the deposition (compilation excluded when warm).
+    lanes
+        Drops computed at once by speculation (1: one after another).
+    redone
+        Spheres dropped again because a sphere kept after their speculative
+        drops were computed met one of their footprints.
     """
 
     placed: int = 0
@@ -56,12 +63,14 @@ class DepositionStats:
     floor_rests: int = 0
     seconds: float = 0.0
     stop_reason: str = ""
+    lanes: int = 1
+    redone: int = 0
 
     def as_dict(self) -> dict[str, object]:
         """JSON-friendly copy."""
         return {k: getattr(self, k) for k in (
             "placed", "rejected", "failed_trials", "events", "perturbations",
-            "floor_rests", "seconds", "stop_reason")}
+            "floor_rests", "seconds", "stop_reason", "lanes", "redone")}
 
 
 def default_stop_after(container: Container, populations: tuple[Population, ...]) -> int:
@@ -114,6 +123,29 @@ def _draw_batch(rng: np.random.Generator, populations: tuple[Population, ...], t
     return phases.astype(np.int64), radii, drops, azimuths
 
 
+def _lanes_and_window(container: Container, populations: tuple[Population, ...], trials: int,
+                      lanes: int | None) -> tuple[int, int]:
+    """Speculative lanes and window; ``(1, 0)``: deposit one sphere after another.
+
+    A speculative drop is dropped again when a sphere kept before it lands in
+    its footprint (a few diameters around its path), so the window holds about
+    a tenth of the footprints the floor has room for: few drops redone, and
+    enough at once to keep the lanes busy. Cells narrower than 24 mean
+    diameters, where a footprint could span half a period, stay sequential.
+    By default, numba's thread count up to ``MAX_LANES`` (each lane keeps two
+    integers per sphere).
+    """
+    import numba
+
+    lanes = min(numba.get_num_threads(), MAX_LANES) if lanes is None else int(lanes)
+    r_mean = sum(p.number_fraction * p.radius.mean() for p in populations)
+    width = min(container.size[0], container.size[1])
+    if lanes < 2 or width < 48.0 * r_mean:
+        return 1, 0
+    footprints = container.size[0] * container.size[1] / (250.0 * r_mean**2 * trials)
+    return lanes, int(min(max(footprints, lanes), 32 * lanes))
+
+
 def _stop_reason(n: int, max_particles: int, sequence: np.ndarray | None, consumed: int) -> str:
     if n >= max_particles:
         return "max_particles"
@@ -127,6 +159,7 @@ def deposit(
     populations: tuple[Population, ...],
     spec: PackingSpec,
     progress: Callable[[int, int], None] | None = None,
+    lanes: int | None = None,
 ) -> tuple[Packing, DepositionStats]:
     """Fill a periodic box by drop and roll.
 
@@ -143,6 +176,11 @@ def deposit(
         ``max_particles`` and ``stop_after_rejections``.
     progress
         Called as ``progress(placed, rejected_in_a_row)`` after every batch.
+    lanes
+        Drops computed at once by speculation (default: numba's thread count, at
+        most ``MAX_LANES``).
+        The packing is the same whatever the number: a drop is done again
+        whenever a sphere kept before it could have changed it.
 
     Returns
     -------
@@ -162,7 +200,7 @@ def deposit(
     not dropped again, so the bed holds fewer when the box is too small.
     """
     from rvegen.sequential.grid import Grid
-    from rvegen.sequential.kernel import deposit_batch
+    from rvegen.sequential.kernel import deposit_batch, deposit_batch_parallel
 
     started = time.perf_counter()
     rng = np.random.default_rng(spec.seed)
@@ -178,13 +216,17 @@ def deposit(
     radius = np.zeros(capacity)
     phase = np.zeros(capacity, dtype=np.int64)
     buf = np.zeros(capacity, dtype=np.int64)
-    state = np.zeros(7, dtype=np.int64)
+    state = np.zeros(8, dtype=np.int64)
     stop_after = spec.stop_after_rejections or default_stop_after(container, populations)
     max_particles = spec.max_particles or (1 << 62)
     sequence = _phase_sequence(rng, populations)
     consumed = 0
     step = spec.step_angle if spec.rolling == "step" else 0.0
     settings = np.array([z_max, step, MAX_EVENTS, CONTACT_EPS, stop_after, max_particles, 0.0])
+    lanes, window = _lanes_and_window(container, populations, spec.trials, lanes)
+    lane_counters = np.zeros((lanes, 2), dtype=np.int64)
+    lane_stamps = np.zeros((lanes, capacity), dtype=np.int64) if lanes > 1 else None
+    lane_bufs = np.zeros((lanes, capacity), dtype=np.int64) if lanes > 1 else None
     while True:
         if state[0] + BATCH > capacity:
             capacity = int(capacity * 1.5) + BATCH
@@ -193,13 +235,22 @@ def deposit(
             phase = np.concatenate([phase, np.zeros(capacity - phase.shape[0], dtype=np.int64)])
             buf = np.zeros(capacity, dtype=np.int64)
             grid.reserve(capacity)
+            if lanes > 1:
+                lane_stamps = np.zeros((lanes, capacity), dtype=np.int64)
+                lane_bufs = np.zeros((lanes, capacity), dtype=np.int64)
         phases, radii, drops, azimuths = _draw_batch(rng, populations, spec.trials, sequence,
                                                      consumed)
         size = BATCH if sequence is None else min(BATCH, sequence.size - consumed)
         grid_arrays = (grid.params, grid.shape, grid.head, grid.next_entry, grid.entry_sphere,
                        grid.counters, grid.stamp)
-        used = deposit_batch(center, radius, phase, state, grid_arrays, buf, radii[:size],
-                             phases[:size], drops[:size], azimuths[:size], settings)
+        if lanes > 1:
+            used = deposit_batch_parallel(center, radius, phase, state, grid_arrays, buf,
+                                          radii[:size], phases[:size], drops[:size],
+                                          azimuths[:size], settings, lane_counters, lane_stamps,
+                                          lane_bufs, window)
+        else:
+            used = deposit_batch(center, radius, phase, state, grid_arrays, buf, radii[:size],
+                                 phases[:size], drops[:size], azimuths[:size], settings)
         consumed += used
         if progress is not None:
             progress(int(state[0]), int(state[1]))
@@ -210,7 +261,8 @@ def deposit(
         placed=n, rejected=int(state[2]), failed_trials=int(state[3]), events=int(state[4]),
         perturbations=int(state[5]), floor_rests=int(state[6]),
         seconds=time.perf_counter() - started,
-        stop_reason=_stop_reason(n, max_particles, sequence, consumed))
+        stop_reason=_stop_reason(n, max_particles, sequence, consumed), lanes=lanes,
+        redone=int(state[7]))
     box = np.array([[0.0, 0.0, 0.0], list(container.size)])
     packing = Packing.spheres(center[:n].copy(), radius[:n].copy(), box,
                               periodic=container.periodic, phase=phase[:n].copy(),

@@ -17,6 +17,11 @@ perturbation direction, on a crest by the other way, and a roll whose path
 leaves with the right velocity but curves into a sphere (three supports with
 coplanar normals) by one that keeps that sphere
 (:func:`rvegen.sequential.contacts.decide_with`).
+
+:func:`deposit_batch` keeps one sphere after another; :func:`deposit_batch_parallel`
+computes the next spheres' drops at once and keeps exactly the same packing, by
+redoing every drop that a sphere kept before it could have changed (each trial
+records its footprint, the boxes it asked the grid about).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import math
 
 import numba as nb
 import numpy as np
+from numba import prange
 
 from rvegen.sequential.circles import (
     arc_bounds,
@@ -108,23 +114,30 @@ def _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi):
 
 @nb.njit(cache=True, error_model="numpy")
 def _arc_circle(p, support, az, circle):
-    """Vertical great circle over one support; returns ``(phi0, s, psi_end)``."""
+    """Vertical great circle over one support; returns ``(phi0, s, psi_end, used_az)``.
+
+    ``used_az`` is True when the sphere sits on the apex and ``az`` chose the plane.
+    """
     dx, dy = p[0] - support[0], p[1] - support[1]
     horizontal = math.hypot(dx, dy)
     rho = math.sqrt(horizontal * horizontal + (p[2] - support[2]) ** 2)
-    if horizontal < 1e-12 * rho:
+    used_az = horizontal < 1e-12 * rho
+    if used_az:
         dx, dy, horizontal = math.cos(az), math.sin(az), 1.0
     circle[0:3] = support
     circle[3], circle[4], circle[5] = dx / horizontal, dy / horizontal, 0.0
     circle[6], circle[7], circle[8] = 0.0, 0.0, 1.0
     circle[9] = rho
     phi0 = math.asin(min(1.0, max(-1.0, (p[2] - support[2]) / rho)))
-    return phi0, -1.0, max(phi0, 0.0)
+    return phi0, -1.0, max(phi0, 0.0), used_az
 
 
 @nb.njit(cache=True, error_model="numpy")
 def _ring_circle(p, a, b, v, az, circle):
-    """Circle of centres touching two supports; returns ``(phi0, s, psi_end)``."""
+    """Circle of centres touching two supports; returns ``(phi0, s, psi_end, used_az)``.
+
+    ``used_az`` is True when the sphere starts on the crest and ``az`` chose the way.
+    """
     e0, e1, e2 = b[0] - a[0], b[1] - a[1], b[2] - a[2]
     norm = math.sqrt(e0 ** 2 + e1 ** 2 + e2 ** 2)
     e0, e1, e2 = e0 / norm, e1 / norm, e2 / norm
@@ -135,7 +148,7 @@ def _ring_circle(p, a, b, v, az, circle):
     u0, u1, u2 = -e2 * e0, -e2 * e1, 1.0 - e2 * e2
     beta = math.sqrt(u0 ** 2 + u1 ** 2 + u2 ** 2)
     if beta < 1e-9 or rho < 1e-300:
-        return 0.0, 0.0, -1.0
+        return 0.0, 0.0, -1.0, False
     u0, u1, u2 = u0 / beta, u1 / beta, u2 / beta
     s0, s1, s2 = e1 * u2 - e2 * u1, e2 * u0 - e0 * u2, e0 * u1 - e1 * u0
     circle[0], circle[1], circle[2] = g0, g1, g2
@@ -146,11 +159,12 @@ def _ring_circle(p, a, b, v, az, circle):
     sin0, cos0 = math.sin(phi0), math.cos(phi0)
     along = (v[0] * (-sin0 * s0 + cos0 * u0) + v[1] * (-sin0 * s1 + cos0 * u1)
              + v[2] * (-sin0 * s2 + cos0 * u2))
-    if abs(along) > 1e-10:
-        s = 1.0 if along > 0 else -1.0
-    else:
+    used_az = not abs(along) > 1e-10
+    if used_az:
         s = 1.0 if math.cos(az) >= 0 else -1.0
-    return phi0, s, travel(-0.5 * math.pi, phi0, s)
+    else:
+        s = 1.0 if along > 0 else -1.0
+    return phi0, s, travel(-0.5 * math.pi, phi0, s), used_az
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -198,6 +212,11 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
                 touching = c
         contact = r + rad[k]
         limit = circle[9] + contact
+        # only a sphere that meets the arc's box (grown by r) can be met on the arc; the
+        # grid hands over whole cells, and the test on the whole circle below is looser
+        slack = rad[k] + 1e-6 * contact
+        if cen[k, 2] < lo[2] - slack or cen[k, 2] > hi[2] + slack:
+            continue
         dz = cen[k, 2] - circle[2]
         if abs(dz) > limit:
             continue
@@ -209,11 +228,13 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
         dy0 = min_image(cen[k, 1] - circle[1], params[4])
         for ix in range(x_images):
             dx = dx0 + (ix - x_images // 2) * params[3]
-            if abs(dx) > limit:
+            if abs(dx) > limit or not lo[0] - slack <= circle[0] + dx <= hi[0] + slack:
                 continue
             for iy in range(y_images):
                 dy = dy0 + (iy - y_images // 2) * params[4]
-                if abs(dy) > limit or dx * dx + dy * dy + dz * dz > limit * limit:
+                if abs(dy) > limit or not lo[1] - slack <= circle[1] + dy <= hi[1] + slack:
+                    continue
+                if dx * dx + dy * dy + dz * dz > limit * limit:
                     continue
                 if not near_circle(circle, dx, dy, dz, contact):
                     continue
@@ -370,6 +391,51 @@ def _polish(p, pos, reach, n, work):
 
 
 @nb.njit(cache=True, error_model="numpy")
+def _widen(box, x0, y0, params, xlo, xhi, ylo, yhi, zlo, zhi):
+    """Grow a footprint box by a query box, moved to the image nearest the drop point.
+
+    A trial's footprint is two boxes ``[x_lo, x_hi, y_lo, y_hi, z_lo, z_hi]``
+    in the periodic frame of its drop point ``(x0, y0)``: the column of its
+    first fall, open upwards (a bed grown since would have started the fall
+    higher), and a closed box around every other region it asked the grid
+    about. A sphere placed since the trial began can change its outcome only
+    if it meets one of them (:func:`_meets_footprint`).
+    """
+    sx = params[3] * math.floor(0.5 * (xlo + xhi - 2.0 * x0) / params[3] + 0.5)
+    sy = params[4] * math.floor(0.5 * (ylo + yhi - 2.0 * y0) / params[4] + 0.5)
+    box[0] = min(box[0], xlo - sx)
+    box[1] = max(box[1], xhi - sx)
+    box[2] = min(box[2], ylo - sy)
+    box[3] = max(box[3], yhi - sy)
+    box[4] = min(box[4], zlo)
+    box[5] = max(box[5], zhi)
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _meets_footprint(footprint, c, radius, params):
+    """Whether a sphere's bounding box meets either box of a footprint, in any periodic image.
+
+    Conservative: a box wider than half a period meets everything in that direction.
+    """
+    for b in range(2):
+        box = footprint[b]
+        if c[2] + radius < box[4] or c[2] - radius > box[5]:
+            continue
+        meets = True
+        for axis in range(2):
+            lo, hi, period = box[2 * axis], box[2 * axis + 1], params[3 + axis]
+            if hi - lo >= 0.5 * period:
+                continue
+            d = c[axis] - 0.5 * (lo + hi)
+            d -= period * math.floor(d / period + 0.5)
+            if abs(d) > 0.5 * (hi - lo) + radius:
+                meets = False
+        if meets:
+            return True
+    return False
+
+
+@nb.njit(cache=True, error_model="numpy")
 def trial_scratch():
     """Scratch arrays of one trial, allocated once and reused by every drop of a batch."""
     return (np.empty(3), np.empty(MAX_CONTACTS, dtype=np.int64), np.empty((MAX_CONTACTS, 3)),
@@ -387,24 +453,39 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     radians. ``counts`` accumulates ``[events, apex perturbations]``.
     Returns ``OK``, ``FLOOR_REST``, ``TOO_MANY_EVENTS`` or ``DEGENERATE``.
     """
+    footprint = np.empty((2, 6))
     return drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out,
-                     counts, trial_scratch())
+                     counts, trial_scratch(), footprint)
 
 
 @nb.njit(cache=True, error_model="numpy")
 def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts,
-              scratch):
-    """:func:`drop_trial` with the scratch arrays of :func:`trial_scratch`."""
+              scratch, footprint):
+    """:func:`drop_trial` with the scratch arrays of :func:`trial_scratch`.
+
+    ``counts`` also gets, in ``counts[2]``, the legs whose path the azimuth
+    chose (apex and crest equilibria): only those depend on ``counts[1]``.
+    ``footprint`` (2 x 6) is set to the trial's footprint (:func:`_widen`).
+    """
     params = grid[0]
     p, ids, pos, reach, v, circle, stops, work, lo, hi, normals, distance, obstacles = scratch
     p[0], p[1], p[2] = x, y, z_start
+    for box in range(2):
+        for axis in range(3):
+            footprint[box, 2 * axis] = math.inf
+            footprint[box, 2 * axis + 1] = -math.inf
+    column = footprint[0]
+    region = footprint[1]
     n_contacts = 0
     state = FALL
     fresh = False
     for _ in range(max_events):
         counts[0] += 1
         if state == FALL:
+            z_before = p[2]
             _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi)
+            _widen(column if z_before == z_start else region, x, y, params, p[0] - r, p[0] + r,
+                   p[1] - r, p[1] + r, p[2] - r, math.inf if z_before == z_start else z_before)
             if p[2] <= r:
                 p[2] = r
                 out[:] = p
@@ -412,6 +493,7 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
             fresh = False
         if not fresh:
             n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi)
+            _widen(region, x, y, params, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
         fresh = False
         state, a, b = decide_into(p, pos, n_contacts, v, -1, normals, distance)
         if state == STABLE:
@@ -425,11 +507,11 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
         reroutes = 0
         while True:
             if state == ROLL1 or state == APEX:
-                phi0, s, psi_end = _arc_circle(p, pos[a], turn, circle)
+                phi0, s, psi_end, used_az = _arc_circle(p, pos[a], turn, circle)
                 n_stop = 0
                 skip_b = -1
             elif state == ROLL2 or state == CREST:
-                phi0, s, psi_end = _ring_circle(p, pos[a], pos[b], v, turn, circle)
+                phi0, s, psi_end, used_az = _ring_circle(p, pos[a], pos[b], v, turn, circle)
                 if psi_end < 0.0:
                     return DEGENERATE
                 stops[0] = _release_height(p, pos[a], pos[b])
@@ -441,6 +523,8 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
             obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid,
                                                buf, ids[a], skip_b, ids, n_contacts, lo, hi,
                                                obstacles)
+            _widen(region, x, y, params, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
+            counts[2] += used_az
             if step > 0.0:
                 psi, floor = _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs,
                                             stops[:n_stop], step)
@@ -477,12 +561,61 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
             return FLOOR_REST
         if step == 0.0:
             n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi)
+            _widen(region, x, y, params, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
             if 0 < n_contacts <= 3:
                 _polish(p, pos, reach, n_contacts, work)
             fresh = True
         state = -2
     out[:] = p
     return TOO_MANY_EVENTS
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _drop_sphere(r, drops, azimuths, z_top, cen, rad, grid, buf, step, max_events, eps, counts,
+                 scratch, out, best, footprints):
+    """The lowest resting place of ``len(drops)`` trial drops of one sphere (shaking).
+
+    Writes it to ``best`` and each trial's footprint to ``footprints``; returns
+    ``(height, rests on the floor, failed trials)``, height ``inf`` when every
+    trial failed.
+    """
+    params = grid[0]
+    best_z = math.inf
+    best_floor = False
+    failed = 0
+    for t in range(drops.shape[0]):
+        z_start = max(z_top, r) + r + 1e-9 * r
+        status = drop_with(drops[t, 0] * params[3], drops[t, 1] * params[4], r, azimuths[t],
+                           z_start, cen, rad, grid, buf, step, max_events, eps * r, out, counts,
+                           scratch, footprints[t])
+        if status == OK or status == FLOOR_REST:
+            if out[2] < best_z:
+                best_z = out[2]
+                best[:] = out
+                best_floor = status == FLOOR_REST
+        else:
+            failed += 1
+    return best_z, best_floor, failed
+
+
+@nb.njit(cache=True, error_model="numpy")
+def _place(item, best_z, best, best_floor, r, cen, rad, phase, phases, state, grid, settings):
+    """Keep (or reject) one sphere as the sequential rule does; True when filling must stop."""
+    params, shape, head, nxt, ent, counters, stamp = grid
+    if best_z > settings[0]:
+        state[1] += 1
+        state[2] += 1
+    else:
+        n = state[0]
+        cen[n] = best
+        rad[n] = r
+        phase[n] = phases[item]
+        grid_insert(n, best, r, params, shape, head, nxt, ent, counters)
+        state[0] += 1
+        state[1] = 0
+        state[6] += best_floor
+        settings[6] = max(settings[6], best[2] + r)
+    return state[1] >= int(settings[4]) or state[0] >= int(settings[5])
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -495,46 +628,114 @@ def deposit_batch(cen, rad, phase, state, grid, buf, radii, phases, drops, azimu
     Returns the number of batch entries consumed; stops early when the
     rejection or particle limit is reached.
     """
-    params, shape, head, nxt, ent, counters, stamp = grid
-    z_max, step = settings[0], settings[1]
-    max_events, eps = int(settings[2]), settings[3]
-    stop_after, max_particles = int(settings[4]), int(settings[5])
-    trials = drops.shape[1]
+    step, max_events, eps = settings[1], int(settings[2]), settings[3]
     out = np.empty(3)
     best = np.empty(3)
-    counts = np.zeros(2, dtype=np.int64)
+    counts = np.zeros(3, dtype=np.int64)
     scratch = trial_scratch()
+    footprints = np.empty((drops.shape[1], 2, 6))
     for item in range(radii.shape[0]):
         r = radii[item]
-        best_z = math.inf
-        best_floor = False
-        for t in range(trials):
-            z_start = max(settings[6], r) + r + 1e-9 * r
-            status = drop_with(drops[item, t, 0] * params[3], drops[item, t, 1] * params[4],
-                               r, azimuths[item, t], z_start, cen, rad, grid, buf, step,
-                               max_events, eps * r, out, counts, scratch)
-            if status == OK or status == FLOOR_REST:
-                if out[2] < best_z:
-                    best_z = out[2]
-                    best[:] = out
-                    best_floor = status == FLOOR_REST
-            else:
-                state[3] += 1
-        if best_z > z_max:
-            state[1] += 1
-            state[2] += 1
-        else:
-            n = state[0]
-            cen[n] = best
-            rad[n] = r
-            phase[n] = phases[item]
-            grid_insert(n, best, r, params, shape, head, nxt, ent, counters)
-            state[0] += 1
-            state[1] = 0
-            state[6] += best_floor
-            settings[6] = max(settings[6], best[2] + r)
-        if state[1] >= stop_after or state[0] >= max_particles:
+        best_z, best_floor, failed = _drop_sphere(r, drops[item], azimuths[item], settings[6], cen,
+                                                  rad, grid, buf, step, max_events, eps, counts,
+                                                  scratch, out, best, footprints)
+        state[3] += failed
+        if _place(item, best_z, best, best_floor, r, cen, rad, phase, phases, state, grid,
+                  settings):
             state[4], state[5] = state[4] + counts[0], state[5] + counts[1]
             return item + 1
     state[4], state[5] = state[4] + counts[0], state[5] + counts[1]
     return radii.shape[0]
+
+
+@nb.njit(cache=True, error_model="numpy", parallel=True)
+def deposit_batch_parallel(cen, rad, phase, state, grid, buf, radii, phases, drops, azimuths,
+                           settings, lane_counters, lane_stamps, lane_bufs, window):
+    """:func:`deposit_batch` by speculation, with exactly its result.
+
+    The next ``window`` spheres are dropped at once (``len(lane_stamps)``
+    lanes in parallel, each with its own query stamps and buffer) on the bed
+    as it is, then kept in order as the sequential rule does. A sphere's
+    drops stand if no sphere kept since they were computed meets the
+    footprint of one of its trials (the only way a new sphere can change a
+    drop, :func:`_widen`) and, when one of its legs took its direction from
+    the perturbation count, that count has not moved on. At the first sphere
+    whose drops do not stand, keeping stops; it is dropped again with the
+    spheres that refill the window, on the bed that now holds every sphere
+    before it, so it stands the next time. ``state[7]`` counts the spheres
+    dropped again.
+    """
+    params, shape, head, nxt, ent, counters, stamp = grid
+    step, max_events, eps = settings[1], int(settings[2]), settings[3]
+    lanes = lane_stamps.shape[0]
+    trials = drops.shape[1]
+    n_items = radii.shape[0]
+    size = max(1, window)
+    res_best = np.empty((size, 3))
+    res_z = np.empty(size)
+    res_floor = np.zeros(size, dtype=np.bool_)
+    res_failed = np.zeros(size, dtype=np.int64)
+    res_counts = np.zeros((size, 3), dtype=np.int64)
+    res_foot = np.empty((size, trials, 2, 6))
+    computed = np.zeros(size, dtype=np.bool_)
+    placed_before = np.zeros(size, dtype=np.int64)
+    count_before = np.zeros(size, dtype=np.int64)
+    todo = np.empty(size, dtype=np.int64)
+    counts = np.zeros(3, dtype=np.int64)
+    first = 0
+    while first < n_items:
+        last = min(first + size, n_items)
+        n_todo = 0
+        for k in range(first, last):
+            if not computed[k % size]:
+                todo[n_todo] = k
+                n_todo += 1
+        z_top = settings[6]
+        base = counts[1]
+        for lane in prange(lanes):
+            lane_grid = (params, shape, head, nxt, ent, lane_counters[lane], lane_stamps[lane])
+            lane_scratch = trial_scratch()
+            lane_out = np.empty(3)
+            lane_counts = np.zeros(3, dtype=np.int64)
+            for u in range(lane, n_todo, lanes):
+                k = todo[u]
+                j = k % size
+                lane_counts[0], lane_counts[1], lane_counts[2] = 0, base, 0
+                z, floor, failed = _drop_sphere(radii[k], drops[k], azimuths[k], z_top, cen, rad,
+                                                lane_grid, lane_bufs[lane], step, max_events, eps,
+                                                lane_counts, lane_scratch, lane_out, res_best[j],
+                                                res_foot[j])
+                res_z[j] = z
+                res_floor[j] = floor
+                res_failed[j] = failed
+                res_counts[j, 0] = lane_counts[0]
+                res_counts[j, 1] = lane_counts[1] - base
+                res_counts[j, 2] = lane_counts[2]
+        for u in range(n_todo):
+            j = todo[u] % size
+            computed[j] = True
+            placed_before[j] = state[0]
+            count_before[j] = base
+        while first < last:
+            j = first % size
+            stands = counts[1] == count_before[j] or res_counts[j, 2] == 0
+            q = placed_before[j]
+            while stands and q < state[0]:
+                for t in range(trials):
+                    if _meets_footprint(res_foot[j, t], cen[q], rad[q], params):
+                        stands = False
+                q += 1
+            computed[j] = False
+            if not stands:
+                state[7] += 1
+                break
+            counts[0] += res_counts[j, 0]
+            counts[1] += res_counts[j, 1]
+            state[3] += res_failed[j]
+            if _place(first, res_z[j], res_best[j], res_floor[j], radii[first], cen, rad, phase,
+                      phases, state, grid, settings):
+                state[4], state[5] = state[4] + counts[0], state[5] + counts[1]
+                return first + 1
+            first += 1
+    state[4], state[5] = state[4] + counts[0], state[5] + counts[1]
+    return n_items

@@ -69,6 +69,9 @@ def run_realisation(task: dict[str, Any]) -> dict[str, Any]:
     for item in task["overrides"]:
         command += ["--set", item]
     environment = dict(os.environ, RVEGEN_SWEEP_PARENT=str(os.getpid()))
+    # a worker is one core: numba's threads (the speculative deposition lanes, the analysis)
+    # would otherwise spin against the other workers' realisations
+    environment.setdefault("NUMBA_NUM_THREADS", "1")
     started = time.perf_counter()
     with open(log, "w", encoding="utf-8") as stream:  # noqa: PTH123
         child = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=stream,
@@ -142,6 +145,10 @@ def _in_worker(task: dict[str, Any]) -> dict[str, Any]:
     command = " ".join(["rvegen sweep (in worker): rvegen run", str(task["scene"]), "--out",
                         str(out), *(f"--set {item}" for item in task["overrides"])])
     with _ONE_AT_A_TIME:
+        if "NUMBA_NUM_THREADS" not in os.environ:  # a worker is one core (see run_realisation)
+            import numba
+
+            numba.set_num_threads(1)
         reset = _peak_reset()
         started = time.perf_counter()
         error = None

@@ -99,3 +99,65 @@ def test_counts_drop_exactly_those_spheres():
     assert np.bincount(packing.phase).tolist() == [12, 40]
     assert stats.stop_reason == "counts" and stats.rejected == 0
     assert certify(packing).ok
+
+
+# Wide and shallow, so that drops are speculated (the cell spans over 48 mean radii).
+SPECULATED = [
+    ("mono", MONO, {}, (52.0, 50.0, 5.0)),
+    ("mono-shaken", MONO, {"trials": 3}, (50.0, 52.0, 4.0)),
+    ("bimodal", BIMODAL, {}, (70.0, 70.0, 6.0)),
+    ("ratio-10", RATIO10, {"trials": 2}, (20.0, 20.0, 7.0)),
+]
+
+
+@pytest.mark.parametrize("name, populations, options, size", SPECULATED,
+                         ids=[case[0] for case in SPECULATED])
+def test_speculative_lanes_give_the_sequential_packing_exactly(name, populations, options, size):
+    scene = _scene(populations, size=size, seed=11, **options)
+    runs = {lanes: deposit(scene.container, scene.populations, scene.packing, lanes=lanes)
+            for lanes in (1, 2, 3)}
+    reference, stats = runs[1]
+    assert stats.lanes == 1 and stats.redone == 0
+    for lanes in (2, 3):
+        packing, other = runs[lanes]
+        assert other.lanes == lanes
+        np.testing.assert_array_equal(packing.center, reference.center)
+        np.testing.assert_array_equal(packing.radius, reference.radius)
+        np.testing.assert_array_equal(packing.phase, reference.phase)
+        for key in ("placed", "rejected", "failed_trials", "events", "perturbations",
+                    "floor_rests", "stop_reason"):
+            assert getattr(other, key) == getattr(stats, key), key
+    # the speculation was exercised: some drops had to be redone
+    assert runs[2][1].redone > 0
+
+
+def test_a_narrow_cell_is_not_speculated():
+    scene = _scene(MONO, size=(12.0, 12.0, 6.0), seed=2)
+    _, stats = deposit(scene.container, scene.populations, scene.packing, lanes=2)
+    assert stats.lanes == 1
+
+
+def test_a_footprint_is_met_across_the_periodic_faces_and_only_within_its_heights():
+    from rvegen.sequential.kernel import _meets_footprint, _widen
+
+    params = np.array([2.0, 2.0, 2.0, 20.0, 20.0])
+    footprint = np.full((2, 6), np.inf)
+    footprint[:, 1::2] = -np.inf
+    # a leg's box that crossed x = 20, seen from a drop point at x = 0.3
+    _widen(footprint[1], 0.3, 5.0, params, 19.5, 21.5, 4.0, 6.0, 3.0, 5.0)
+    np.testing.assert_allclose(footprint[1], [-0.5, 1.5, 4.0, 6.0, 3.0, 5.0])
+    assert np.isinf(footprint[0]).all()  # no first fall recorded: meets nothing
+
+    def meets(x, y, z, radius=1.0):
+        return _meets_footprint(footprint, np.array([x, y, z]), radius, params)
+
+    assert meets(19.0, 5.0, 4.0)        # its box [18, 20] is [-2, 0] across x = 0
+    assert meets(2.4, 6.9, 4.0)         # corner within a radius
+    assert not meets(17.0, 5.0, 4.0)    # [-4, -2]: short of -0.5
+    assert not meets(0.5, 8.5, 4.0)     # beyond y = 6 by more than a radius
+    assert not meets(0.5, 5.0, 6.5)     # above the closed box
+    assert not meets(0.5, 5.0, 1.5)     # below it
+    # the first fall's column is open upwards
+    _widen(footprint[0], 0.3, 5.0, params, -0.7, 1.3, 4.0, 6.0, 2.0, np.inf)
+    assert meets(0.5, 5.0, 40.0)
+    assert not meets(0.5, 5.0, 0.5)
