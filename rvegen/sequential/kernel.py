@@ -361,10 +361,9 @@ def _solve_small(gram, rhs, n, out):
     det = det3(gram[:, 0], gram[:, 1], gram[:, 2])
     if abs(det) < 1e-10:
         return False
-    for col in range(3):
-        m = gram.copy()
-        m[:, col] = rhs[:3]
-        out[col] = det3(m[:, 0], m[:, 1], m[:, 2]) / det
+    out[0] = det3(rhs, gram[:, 1], gram[:, 2]) / det
+    out[1] = det3(gram[:, 0], rhs, gram[:, 2]) / det
+    out[2] = det3(gram[:, 0], gram[:, 1], rhs) / det
     return True
 
 
