@@ -129,13 +129,7 @@ def decide(p, pos, n, v):
     Returns ``(state, a, b)`` with ``a``, ``b`` the active supports (indices
     into ``pos``) and the descent direction written to ``v``.
     """
-    return decide_with(p, pos, n, v, -1)
-
-
-@nb.njit(cache=True, error_model="numpy")
-def decide_with(p, pos, n, v, need):
-    """:func:`decide_into` with its own scratch."""
-    return decide_into(p, pos, n, v, need, np.empty((n, 3)), np.empty(n))
+    return decide_into(p, pos, n, v, -1, np.empty((n, 3)), np.empty(n))
 
 
 @nb.njit(cache=True, error_model="numpy")

@@ -146,6 +146,14 @@ def _lanes_and_window(container: Container, populations: tuple[Population, ...],
     return lanes, int(min(max(footprints, lanes), 32 * lanes))
 
 
+def _lane_arrays(lanes: int, capacity: int):
+    """Each lane's query stamps and buffer for ``capacity`` spheres (None when sequential)."""
+    if lanes < 2:
+        return None, None
+    return (np.zeros((lanes, capacity), dtype=np.int64),
+            np.zeros((lanes, capacity), dtype=np.int64))
+
+
 def _stop_reason(n: int, max_particles: int, sequence: np.ndarray | None, consumed: int) -> str:
     if n >= max_particles:
         return "max_particles"
@@ -225,8 +233,7 @@ def deposit(
     settings = np.array([z_max, step, MAX_EVENTS, CONTACT_EPS, stop_after, max_particles, 0.0])
     lanes, window = _lanes_and_window(container, populations, spec.trials, lanes)
     lane_counters = np.zeros((lanes, 2), dtype=np.int64)
-    lane_stamps = np.zeros((lanes, capacity), dtype=np.int64) if lanes > 1 else None
-    lane_bufs = np.zeros((lanes, capacity), dtype=np.int64) if lanes > 1 else None
+    lane_stamps, lane_bufs = _lane_arrays(lanes, capacity)
     while True:
         if state[0] + BATCH > capacity:
             capacity = int(capacity * 1.5) + BATCH
@@ -235,9 +242,7 @@ def deposit(
             phase = np.concatenate([phase, np.zeros(capacity - phase.shape[0], dtype=np.int64)])
             buf = np.zeros(capacity, dtype=np.int64)
             grid.reserve(capacity)
-            if lanes > 1:
-                lane_stamps = np.zeros((lanes, capacity), dtype=np.int64)
-                lane_bufs = np.zeros((lanes, capacity), dtype=np.int64)
+            lane_stamps, lane_bufs = _lane_arrays(lanes, capacity)
         phases, radii, drops, azimuths = _draw_batch(rng, populations, spec.trials, sequence,
                                                      consumed)
         size = BATCH if sequence is None else min(BATCH, sequence.size - consumed)

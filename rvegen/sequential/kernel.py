@@ -16,7 +16,7 @@ would run into such a sphere is replaced: off an apex by the next seeded
 perturbation direction, on a crest by the other way, and a roll whose path
 leaves with the right velocity but curves into a sphere (three supports with
 coplanar normals) by one that keeps that sphere
-(:func:`rvegen.sequential.contacts.decide_with`).
+(:func:`rvegen.sequential.contacts.decide_into` with the support to keep).
 
 :func:`deposit_batch` keeps one sphere after another; :func:`deposit_batch_parallel`
 computes the next spheres' drops at once and keeps exactly the same packing, by
@@ -482,9 +482,10 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
         counts[0] += 1
         if state == FALL:
             z_before = p[2]
+            first_fall = z_before == z_start
             _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi)
-            _widen(column if z_before == z_start else region, x, y, params, p[0] - r, p[0] + r,
-                   p[1] - r, p[1] + r, p[2] - r, math.inf if z_before == z_start else z_before)
+            _widen(column if first_fall else region, x, y, params, p[0] - r, p[0] + r,
+                   p[1] - r, p[1] + r, p[2] - r, math.inf if first_fall else z_before)
             if p[2] <= r:
                 p[2] = r
                 out[:] = p
@@ -723,6 +724,7 @@ def deposit_batch_parallel(cen, rad, phase, state, grid, buf, radii, phases, dro
                 for t in range(trials):
                     if _meets_footprint(res_foot[j, t], cen[q], rad[q], params):
                         stands = False
+                        break
                 q += 1
             computed[j] = False
             if not stands:
