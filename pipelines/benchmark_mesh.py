@@ -72,45 +72,75 @@ def gmsh_alone(centres: np.ndarray, radius: float, size: float) -> dict:
             call()
             timings[stage] = time.perf_counter() - clock
         elements = sum(len(t) for t in gmsh.model.mesh.getElements(3)[1])
+        tags = np.concatenate([np.asarray(t) for t in gmsh.model.mesh.getElements(3)[1]])
+        worst = float(np.min(gmsh.model.mesh.getElementQualities(tags, "minSICN")))
     finally:
         gmsh.finalize()
-    return {"timings": timings, "seconds": sum(timings.values()), "n_elements": elements}
+    return {"timings": timings, "seconds": sum(timings.values()), "n_elements": elements,
+            "min_sicn": worst}
 
 
-def rvegen_same(centres: np.ndarray, radius: float, size: float) -> dict:
+def rvegen_same(centres: np.ndarray, radius: float, size: float, floor: float = 0.1) -> dict:
     from rvegen.mesh.mesher import mesh_packing
     from rvegen.mesh.output import write_mesh
     from rvegen.mesh.spec import MeshSpec
+    from rvegen.verify_mesh import certify_mesh
 
     packing = Packing.spheres(centres, np.full(len(centres), radius),
                               box=np.array([[0, 0, 0], [1.0, 1.0, 1.0]]))
     clock = time.perf_counter()
-    result = mesh_packing(packing, MeshSpec(size=size, formats=("vtu",), face_tolerance=0.0))
+    result = mesh_packing(packing, MeshSpec(size=size, formats=("vtu",), face_tolerance=0.0,
+                                            quality_floor=floor))
     seconds = time.perf_counter() - clock
+    report = result.report
+    clock = time.perf_counter()
+    certificate = certify_mesh(result.extracted.volume_mesh(), report["box"], report["periodic"],
+                               report["expected_phase_volumes"], report["volume_tolerance"],
+                               report["phase_names"])
+    certify = time.perf_counter() - clock
     with tempfile.TemporaryDirectory() as folder:
         clock = time.perf_counter()
         write_mesh(result, folder)
         export = time.perf_counter() - clock
-    timings = dict(result.report["timings"])
+    timings = dict(report["timings"])
     meshing = seconds - timings.get("quality", 0.0)
     return {"timings": timings, "seconds": meshing, "with_quality_seconds": seconds,
-            "export_seconds": export,
-            "n_elements": result.report["n_elements"]}
+            "certificate_seconds": certify, "certified": bool(certificate.ok),
+            "export_seconds": export, "n_elements": report["n_elements"],
+            "min_sicn": report["quality"]["minSICN"]["min"]}
 
 
-def comparison(n: int = 200) -> dict:
+def comparison(n: int = 200, repeats: int = 5) -> dict:
+    """gmsh alone, rvegen, and rvegen without its quality passes, alternating.
+
+    A first run of each, not counted, loads what a process loads once (imports,
+    compiled kernels); the machine's speed drifts, so the runs alternate and the
+    medians are compared.
+    """
     radius = 0.06
     centres = random_spheres(n, radius, 0.05)
     size = radius / 3
-    rows = {"gmsh": [], "rvegen": []}
-    for _ in range(3):  # alternate, medians
-        rows["gmsh"].append(gmsh_alone(centres, radius, size))
-        rows["rvegen"].append(rvegen_same(centres, radius, size))
+    calls = {"gmsh": lambda: gmsh_alone(centres, radius, size),
+             "rvegen": lambda: rvegen_same(centres, radius, size),
+             "rvegen, quality_floor = 0": lambda: rvegen_same(centres, radius, size, 0.0)}
+    for call in calls.values():
+        call()
+    rows: dict[str, list] = {k: [] for k in calls}
+    for _ in range(repeats):
+        for who, call in calls.items():
+            rows[who].append(call())
     median = {k: float(np.median([r["seconds"] for r in v])) for k, v in rows.items()}
-    with_quality = float(np.median([r["with_quality_seconds"] for r in rows["rvegen"]]))
-    return {"n": n, "radius": radius, "size": size, "runs": rows, "median_seconds": median,
-            "ratio": median["rvegen"] / median["gmsh"],
-            "ratio_with_quality": with_quality / median["gmsh"]}
+    ours = rows["rvegen"]
+    with_quality = float(np.median([r["with_quality_seconds"] for r in ours]))
+    whole = float(np.median([r["with_quality_seconds"] + r["certificate_seconds"] for r in ours]))
+    return {"n": n, "radius": radius, "size": size, "repeats": repeats, "runs": rows,
+            "median_seconds": median, "ratio": median["rvegen"] / median["gmsh"],
+            "ratio_without_quality_passes": median["rvegen, quality_floor = 0"] / median["gmsh"],
+            "ratio_with_quality": with_quality / median["gmsh"],
+            "ratio_with_certificate": whole / median["gmsh"],
+            "certificate_seconds": float(np.median([r["certificate_seconds"] for r in ours])),
+            "min_sicn": {k: float(np.median([r.get("min_sicn", np.nan) for r in v]))
+                         for k, v in rows.items()}}
 
 
 _CHILD = """
@@ -219,21 +249,32 @@ def write_markdown(data: dict) -> Path:
              f"`docs/data/benchmark_mesh.json`); one thread. Machine: {data['machine']}.", "",
              "## rvegen against gmsh alone", "",
              f"{comp['n']} spheres of radius {comp['radius']} with 5 % gaps in a unit box, "
-             f"h = r/3, HXT, median of 3 alternating runs.", "",
-             "| | seconds | elements | geometry | 2-D | 3-D | optimise | extraction |",
-             "|---|---|---|---|---|---|---|---|"]
-    for who in ("gmsh", "rvegen"):
-        run = comp["runs"][who][0]
+             f"h = r/3, HXT; after one uncounted run of each, medians of "
+             f"{comp.get('repeats', 3)} alternating runs. The timings per stage are one "
+             "run's.", "",
+             "| | seconds | elements | min SICN | geometry | 2-D | 3-D | optimise | "
+             "quality passes | extraction |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for who in comp["runs"]:
+        run = comp["runs"][who][len(comp["runs"][who]) // 2]
         t = run["timings"]
+        passes = sum(t.get(k, 0.0) for k in ("features", "convex_surfaces", "improve"))
         lines.append(f"| {who} | {comp['median_seconds'][who]:.2f} | {run['n_elements']:,} | "
+                     f"{run.get('min_sicn', float('nan')):.3f} | "
                      f"{t['geometry']:.2f} | {t['mesh_2d']:.2f} | {t['mesh_3d']:.2f} | "
-                     f"{t['optimize']:.2f} | {t.get('extract', 0.0):.2f} |")
-    lines += ["", f"Ratio rvegen / gmsh: **{comp['ratio']:.2f}** (target at most 1.1), rvegen's "
-              "time including its extraction of nodes, elements and cell data. The quality "
-              "statistics that gmsh alone does not compute (SICN from gmsh, scaled Jacobian "
-              "from pyvista) bring it to "
-              f"{comp['ratio_with_quality']:.2f}; writing VTU takes a further "
-              f"{comp['runs']['rvegen'][0]['export_seconds']:.2f} s.", "",
+                     f"{t['optimize']:.2f} | {passes:.2f} | {t.get('extract', 0.0):.2f} |")
+    runs = comp["runs"]["rvegen"]
+    lines += ["", f"Ratio rvegen / gmsh: **{comp['ratio']:.2f}** (target at most 1.05), "
+              "rvegen's time including its extraction of nodes, elements and cell data. "
+              "Its quality passes (the small-feature search, convex sphere surfaces and "
+              "the local improvement, all on by default; `quality_floor = 0` turns the "
+              "first and last off) are work gmsh alone does not do; without them the ratio "
+              f"is {comp.get('ratio_without_quality_passes', float('nan')):.2f}. The "
+              "quality statistics (SICN from gmsh, scaled Jacobian from pyvista) bring "
+              f"it to {comp['ratio_with_quality']:.2f}, and the independent certificate "
+              f"({comp.get('certificate_seconds', float('nan')):.2f} s) to "
+              f"{comp.get('ratio_with_certificate', float('nan')):.2f} (target 1.3); "
+              f"writing VTU takes a further {runs[0]['export_seconds']:.2f} s.", "",
               "## Scaling with the number of particles", "",
               "Drop-and-roll monosize beds (r = 1, height as given), `contacts = \"gap\"` (2 %) "
               "or `\"neck\"` (neck radius 0.1 r), h = r/2, HXT, each in a fresh process; "

@@ -134,15 +134,23 @@ def flip_to_convex(xyz: NDArray[np.float64], triangles: NDArray[np.int64],
     """
     triangles = np.array(triangles, dtype=np.int64)
     flips = 0
+    # an edge's fold depends on its two triangles alone, so after the first pass only
+    # the edges of triangles that were on a folded edge are measured again: the same
+    # folds, in the same order, as measuring every edge in every pass
+    again = np.ones(len(triangles), dtype=bool)
     for _ in range(_PASSES):
         t1, e1, t2, e2, present = _edges(triangles)
         if not len(t1):
             break
-        fold = _fold(xyz, triangles, centre, t1, e1, t2, e2)
-        bad = np.flatnonzero(fold > _FOLD)
+        look = np.flatnonzero(again[t1] | again[t2])
+        fold = _fold(xyz, triangles, centre, t1[look], e1[look], t2[look], e2[look])
+        folded = fold > _FOLD
+        bad = look[folded][np.argsort(-fold[folded], kind="stable")]
         if not len(bad):
             break
-        bad = bad[np.argsort(-fold[bad], kind="stable")]
+        again[:] = False
+        again[t1[bad]] = True
+        again[t2[bad]] = True
         u = triangles[t1[bad], e1[bad]]
         v = triangles[t1[bad], (e1[bad] + 1) % 3]
         a = triangles[t1[bad], (e1[bad] + 2) % 3]

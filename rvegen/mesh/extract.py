@@ -6,9 +6,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
-
-from rvegen.rows import unique_rows
 
 __all__ = ["Extracted", "extract"]
 
@@ -158,22 +157,9 @@ def orient_outward(points: NDArray, volume_cells: NDArray, volume_particle: NDAr
     if len(triangles) == 0:
         return triangles
     corners = volume_cells[:, :4]
-    faces = corners[:, _TET_FACES[:, :3]].reshape(-1, 3)
     opposite = corners[:, _TET_FACES[:, 3]].reshape(-1)
-    face_owner = np.repeat(volume_particle, 4)
     tri = triangles[:, :3]
-    keys = np.concatenate([np.sort(faces, axis=1), np.sort(tri, axis=1)])
-    _, group, _ = unique_rows(keys, points.shape[0])
-    face_group, tri_group = group[: len(faces)], group[len(faces):]
-    # a face of the owner's tetrahedra with the triangle's group: sort faces by (group, owner)
-    order = np.lexsort((face_owner, face_group))
-    sorted_group, sorted_owner = face_group[order], face_owner[order]
-    start = np.searchsorted(sorted_group, tri_group, side="left")
-    pick = np.full(len(tri), -1, dtype=np.int64)
-    for shift in (0, 1):  # a face is shared by at most two tetrahedra
-        at = np.minimum(start + shift, len(order) - 1)
-        hit = (sorted_group[at] == tri_group) & (sorted_owner[at] == owner) & (pick < 0)
-        pick[hit] = order[at[hit]]
+    pick = _owner_faces(corners, volume_particle, tri, owner, points.shape[0])
     found = pick >= 0
     normal = np.cross(points[tri[:, 1]] - points[tri[:, 0]], points[tri[:, 2]] - points[tri[:, 0]])
     inward = np.zeros(len(tri), dtype=bool)
@@ -182,3 +168,44 @@ def orient_outward(points: NDArray, volume_cells: NDArray, volume_particle: NDAr
     flipped = triangles.copy()
     flipped[inward] = triangles[inward][:, _FLIP[triangles.shape[1]]]
     return flipped
+
+
+@njit(cache=True)
+def _owner_faces(corners: NDArray, tet_owner: NDArray, tri: NDArray, owner: NDArray,
+                 n: int) -> NDArray:
+    """For each triangle, the face ``4 e + j`` (tetrahedron ``e``, its face ``j`` of
+    :data:`_TET_FACES`) that is the same triangle and whose tetrahedron belongs to the
+    triangle's owner; -1 where there is none (the first such face where there are two).
+
+    The triangles are listed by their lowest node, and each tetrahedron face looks
+    among those of its own lowest node: linear in the mesh.
+    """
+    count = np.zeros(n + 1, dtype=np.int64)
+    mid = np.empty(len(tri), dtype=np.int64)
+    high = np.empty(len(tri), dtype=np.int64)
+    for t in range(len(tri)):
+        a, b, c = tri[t, 0], tri[t, 1], tri[t, 2]
+        low, top = min(a, b, c), max(a, b, c)
+        mid[t], high[t] = a + b + c - low - top, top
+        count[low + 1] += 1
+    start = np.cumsum(count)
+    fill = start[:-1].copy()
+    listed = np.empty(len(tri), dtype=np.int64)
+    for t in range(len(tri)):
+        low = min(tri[t, 0], tri[t, 1], tri[t, 2])
+        listed[fill[low]] = t
+        fill[low] += 1
+    pick = np.full(len(tri), -1, dtype=np.int64)
+    for e in range(len(corners)):
+        for j in range(4):
+            a = corners[e, _TET_FACES[j, 0]]
+            b = corners[e, _TET_FACES[j, 1]]
+            c = corners[e, _TET_FACES[j, 2]]
+            low, top = min(a, b, c), max(a, b, c)
+            middle = a + b + c - low - top
+            for k in range(start[low], start[low + 1]):
+                t = listed[k]
+                if (pick[t] < 0 and mid[t] == middle and high[t] == top
+                        and owner[t] == tet_owner[e]):
+                    pick[t] = 4 * e + j
+    return pick

@@ -64,34 +64,42 @@ def _rotation_axis_angle(matrix: NDArray[np.float64]) -> tuple[NDArray[np.float6
     return axis / norm, angle
 
 
-def _rotate(occ: Any, tag: int, matrix: NDArray[np.float64]) -> None:
+def _rotate(occ: Any, tag: int, matrix: NDArray[np.float64], about=(0.0, 0.0, 0.0)) -> None:
     axis, angle = _rotation_axis_angle(np.asarray(matrix))
     if angle:
-        occ.rotate([(3, tag)], 0.0, 0.0, 0.0, *(float(a) for a in axis), angle)
+        occ.rotate([(3, tag)], *(float(v) for v in about), *(float(a) for a in axis), angle)
 
 
 def _solid(occ: Any, kind: int, center, rotation, dims, frame=None) -> int:
     """One body as an OCC volume tag; ``frame`` turns a round body's parametrisation
-    (its poles and seam, :mod:`rvegen.mesh.poles`) before the body is placed."""
+    (its poles and seam, :mod:`rvegen.mesh.poles`) before the body is placed.
+
+    Each body is made at its centre and turned about it, never translated there:
+    OpenCASCADE keeps a translation as a location on the shape, and a fragment
+    of located shapes is ten times slower (200 spheres and a box: 1.06 s made at
+    the origin and translated, 0.11 s made in place; a rotation about the
+    centre costs nothing).
+    """
     frame = np.eye(3) if frame is None else np.asarray(frame)
+    c = tuple(float(v) for v in center)
     if kind == SPHERE:
-        tag = occ.addSphere(0.0, 0.0, 0.0, float(dims[0]))
-        _rotate(occ, tag, np.asarray(rotation) @ frame)
+        tag = occ.addSphere(*c, float(dims[0]))
+        _rotate(occ, tag, np.asarray(rotation) @ frame, c)
     elif kind == ELLIPSOID:
-        tag = occ.addSphere(0.0, 0.0, 0.0, 1.0)
-        _rotate(occ, tag, frame)
-        occ.dilate([(3, tag)], 0.0, 0.0, 0.0, *(float(d) for d in dims))
-        _rotate(occ, tag, rotation)
+        tag = occ.addSphere(*c, 1.0)
+        _rotate(occ, tag, frame, c)
+        occ.dilate([(3, tag)], *c, *(float(d) for d in dims))
+        _rotate(occ, tag, rotation, c)
     elif kind == TRUNCATED_CONE:
         r_bottom, r_top, height = (float(d) for d in dims)
+        base = (c[0], c[1], c[2] - 0.5 * height)
         if r_top == r_bottom:  # OpenCASCADE's cone refuses equal radii: a cylinder
-            tag = occ.addCylinder(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom)
+            tag = occ.addCylinder(*base, 0.0, 0.0, height, r_bottom)
         else:
-            tag = occ.addCone(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom, r_top)
-        _rotate(occ, tag, rotation)
+            tag = occ.addCone(*base, 0.0, 0.0, height, r_bottom, r_top)
+        _rotate(occ, tag, rotation, c)
     else:
         raise ValueError(f"unknown particle kind {kind}")
-    occ.translate([(3, tag)], *(float(v) for v in center))
     return tag
 
 

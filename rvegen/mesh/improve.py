@@ -175,9 +175,13 @@ class Improver:
     #: unit normal
     slide: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     surfaces: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 7)))
-    stats: dict[str, int] = field(default_factory=lambda: {
-        "edge_removals": 0, "flips_23": 0, "nodes_inserted": 0, "nodes_smoothed": 0,
-        "surface_nodes_slid": 0})
+    stats: dict[str, int] = field(default_factory=lambda: Improver.no_operations())
+
+    @staticmethod
+    def no_operations() -> dict[str, int]:
+        """The count of each operation, all zero."""
+        return {"edge_removals": 0, "flips_23": 0, "nodes_inserted": 0, "nodes_smoothed": 0,
+                "surface_nodes_slid": 0}
 
     def __post_init__(self) -> None:
         self.tets = np.array(self.tets, dtype=np.int64).reshape(-1, 4)
@@ -550,6 +554,11 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
         volumes.append(np.full(len(nodes), volume, dtype=np.int64))
     if not tets:
         return {}
+    quality = sicn(points[np.concatenate(tets)])
+    if quality.min(initial=1.0) >= floor:  # nothing to improve: the report of a pass that did nothing
+        worst = float(quality.min(initial=1.0))
+        return {"floor": floor, "min_before": worst, "below_before": 0,
+                **Improver.no_operations(), "min_after": worst, "below_after": 0}
     _, triangles = gmsh.model.mesh.getElementsByType(2)
     boundary = index[np.asarray(triangles, dtype=np.int64)].reshape(-1, 3)
     used = np.unique(np.concatenate(tets))  # free model points (size fields) have nodes too
