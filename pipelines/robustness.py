@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -314,6 +315,34 @@ def _worker(queue_in, queue_out) -> None:  # noqa: ANN001
         queue_out.put(run_one(seed))
 
 
+def _commit() -> str:
+    """The code's commit (with ``+`` when the tree has changes), for the rows' provenance."""
+    here = Path(__file__).resolve().parents[1]
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, text=True,
+                              capture_output=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                               cwd=here, text=True, capture_output=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return head + ("+" if dirty else "")
+
+
+def _provenance(rows: list[dict[str, Any]]) -> list[str]:
+    """Which code and which time budget the rows ran with (rows from before these were
+    recorded count as 'earlier')."""
+    runs: dict[tuple[str, float], int] = {}
+    for row in rows:
+        key = (row.get("commit", "earlier"), float(row.get("timeout", 300.0)))
+        runs[key] = runs.get(key, 0) + 1
+    if len(runs) == 1:
+        (commit, timeout), = runs
+        return [f"All rows ran with commit {commit}, a budget of {timeout:.0f} s per scene.", ""]
+    parts = [f"{count} with commit {commit} and {timeout:.0f} s per scene"
+             for (commit, timeout), count in sorted(runs.items(), key=lambda kv: -kv[1])]
+    return ["The rows come from more than one run (`--rerun`): " + "; ".join(parts) + ".", ""]
+
+
 def run_all(seeds: list[int], timeout: float, save=None) -> list[dict[str, Any]]:  # noqa: ANN001
     """Run the scenes one at a time in a worker process; a scene past ``timeout`` is killed.
 
@@ -321,6 +350,7 @@ def run_all(seeds: list[int], timeout: float, save=None) -> list[dict[str, Any]]
     context = mp.get_context("spawn")
     rows: list[dict[str, Any]] = []
     pending = list(seeds)
+    stamp = {"timeout": timeout, "commit": _commit()}
     while pending:
         queue_in, queue_out = context.Queue(), context.Queue()
         worker = context.Process(target=_worker, args=(queue_in, queue_out), daemon=True)
@@ -338,15 +368,16 @@ def run_all(seeds: list[int], timeout: float, save=None) -> list[dict[str, Any]]
                 rows.append({"seed": seed, "category": drawn["category"], "label": drawn["label"],
                              "status": "timeout" if alive else "crashed",
                              "cause": f"no result within {timeout:.0f} s" if alive
-                             else f"worker died (exit {worker.exitcode})", "seconds": timeout})
+                             else f"worker died (exit {worker.exitcode})", "seconds": timeout,
+                             **stamp})
                 pending.pop(0)
                 _print_row(rows[-1])
                 worker.kill()
                 worker.join()
                 break
             pending.pop(0)
-            rows.append(row)
-            _print_row(row)
+            rows.append({**row, **stamp})
+            _print_row(rows[-1])
             if save is not None:
                 save(rows)
         else:
@@ -407,6 +438,7 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "(positive volumes, box volume, conformity, periodic node matching, phase volumes). "
              "`python pipelines/robustness.py --only SEED` reruns one.", "",
              "## Now", "", f"{len(rows)} scenes ran (seeds {_ranges(rows)}).", "",
+             *_provenance(rows),
              *_table(rows), "", *_contacts_table(rows), "",
              "A *bad scene* is one whose packing fails its own certificate before meshing: "
              "the study drew it, and the fault is the generator's, not the mesher's.", "",

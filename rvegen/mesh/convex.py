@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
 from rvegen.mesh.geometry import Model
+from rvegen.mesh.replace import replace_elements
 from rvegen.packing import SPHERE
 
 __all__ = ["convex_surfaces", "reflex_edges"]
@@ -241,11 +242,11 @@ def convex_surfaces(gmsh: Any, model: Model, prepared: Prepared) -> dict[str, in
     if flips:
         back = unique[flipped] % len(xyz)
         start = 0
+        changed = []
         for surface, tags, count in zip(surfaces, element_tags, counts):
             rows = back[start:start + count]
             if not np.array_equal(rows, tri[start:start + count]):
-                gmsh.model.mesh.removeElements(2, surface)
-                gmsh.model.mesh.addElementsByType(surface, 2, tags.tolist(),
-                                                  node_tags[rows].ravel().tolist())
+                changed.append((surface, tags, node_tags[rows]))
             start += count
+        replace_elements(gmsh, 2, 2, changed)
     return {"surfaces": len(surfaces), "flips": flips}

@@ -42,6 +42,8 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from rvegen.mesh.replace import replace_elements
+
 __all__ = ["sicn", "Improver", "improve_gmsh_mesh"]
 
 #: edges of the regular tetrahedron with unit edges, as columns
@@ -576,10 +578,8 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
         tags = np.concatenate([tags, new_tags])
         for (node, volume), tag in zip(improver.added, new_tags):
             gmsh.model.mesh.addNodes(3, volume, [int(tag)], improver.points[node].tolist())
-    for volume in sorted(improver.touched):
-        nodes = tags[improver.elements_of(volume)].ravel()
-        gmsh.model.mesh.removeElements(3, volume)
-        gmsh.model.mesh.addElementsByType(volume, 4, [], nodes.tolist())
+    replace_elements(gmsh, 3, 4, [(volume, None, tags[improver.elements_of(volume)])
+                                  for volume in sorted(improver.touched)])
     for node in sorted(improver.moved - {n for n, _ in improver.added}):
         where = improver.points[node].tolist()
         surface = surface_of[improver.slide[node]] if improver.slide[node] >= 0 else None
