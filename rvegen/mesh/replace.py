@@ -8,7 +8,8 @@ nodes (the convex flips of a 9,961-sphere gap bed: 705 s of a 1,131 s mesh;
 file that holds only an ``$Elements`` section, naming existing entities and
 nodes, is read by ``gmsh.merge`` with one cache for all of them; its elements
 are added to those entities, whose old elements are removed first
-(``removeElements`` is cheap).
+(``removeElements`` is cheap). The reader does not refresh the model's node and
+element caches, so they are rebuilt once after it.
 """
 
 from __future__ import annotations
@@ -62,3 +63,7 @@ def replace_elements(gmsh: Any, dim: int, element_type: int,
         gmsh.merge(path)
     finally:
         os.remove(path)
+    # the reader leaves the model's caches as they were before its elements came in: a
+    # lookup by tag then misses them ("Unknown element", seed 100 of the robustness study)
+    gmsh.model.mesh.rebuildNodeCache(False)
+    gmsh.model.mesh.rebuildElementCache(False)

@@ -87,7 +87,10 @@ def test_elements_replaced_through_a_file_are_the_ones_given() -> None:
             return np.asarray(tags[0]), np.asarray(nodes[0]).reshape(-1, 3)
 
         kept = triangles(surfaces[-1])
-        for chosen, numbered in ((surfaces[:-1], True), (surfaces[:2], False)):
+        for chosen, numbered in ((surfaces[:-1], True), (surfaces[:2], False),
+                                 (surfaces[:-1], False)):
+            every = np.concatenate([triangles(s)[0] for s in surfaces])
+            gmsh.model.mesh.getElementQualities(every, "gamma")  # the element cache, built
             wanted = {s: triangles(s) for s in chosen}
             blocks = [(s, tags if numbered else None, nodes[:, [0, 2, 1]])
                       for s, (tags, nodes) in wanted.items()]
@@ -100,3 +103,7 @@ def test_elements_replaced_through_a_file_are_the_ones_given() -> None:
             assert len(set(np.concatenate([triangles(s)[0] for s in surfaces]).tolist())) == \
                 sum(len(triangles(s)[0]) for s in surfaces)  # tags stay unique
         assert all(np.array_equal(a, b) for a, b in zip(triangles(surfaces[-1]), kept))
+        # every element is found by its tag afterwards (the file reader leaves the caches
+        # stale unless they are rebuilt: "Unknown element" on seed 100 of the study)
+        every = np.concatenate([triangles(s)[0] for s in surfaces])
+        assert len(gmsh.model.mesh.getElementQualities(every, "gamma")) == len(every)
