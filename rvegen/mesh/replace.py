@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -28,7 +29,7 @@ _BY_FILE = 16
 
 
 def replace_elements(gmsh: Any, dim: int, element_type: int,
-                     blocks: list[tuple[int, NDArray[np.int64] | None, NDArray[np.int64]]]) -> None:
+                     blocks: Sequence[tuple[int, NDArray[Any] | None, NDArray[Any]]]) -> None:
     """Give each entity ``(tag, element tags or None for new ones, node tags (m, k))`` of
     dimension ``dim`` these elements of gmsh type ``element_type`` in place of its own."""
     for entity, _, _ in blocks:
