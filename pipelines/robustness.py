@@ -338,7 +338,8 @@ def _provenance(rows: list[dict[str, Any]]) -> list[str]:
     if len(runs) == 1:
         (commit, timeout), = runs
         return [f"All rows ran with commit {commit}, a budget of {timeout:.0f} s per scene.", ""]
-    parts = [f"{count} with commit {commit} and {timeout:.0f} s per scene"
+    parts = [f"{count} with {'an earlier commit (not recorded)' if commit == 'earlier' else 'commit ' + commit}"
+             f" and {timeout:.0f} s per scene"
              for (commit, timeout), count in sorted(runs.items(), key=lambda kv: -kv[1])]
     return ["The rows come from more than one run (`--rerun`): " + "; ".join(parts) + ".", ""]
 
@@ -541,7 +542,17 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "whole share compiling, so seed 219 packed differently on a fresh machine. The "
              "clock now starts after compiling, and the study bounds each start by "
              "`packing.rounds` (30) under a generous time limit (120 s), which gives the same "
-             "packing everywhere.", ""]
+             "packing everywhere.",
+             "- **Large beds slowed by costs that grew with the model.** gmsh's "
+             "`addElementsByType` rebuilds the model's node cache on every call, so replacing "
+             "the triangles of each flipped sphere surface (and each improved volume) cost the "
+             "surfaces times the nodes (a 9,961-sphere gap bed: 705 s of 1,131 s; 2,764 "
+             "spheres: 56 s). Many entities are now replaced by one partial MSH file that "
+             "`gmsh.merge` reads, and the caches rebuilt once (4.2 s at 2,764; "
+             "`rvegen/mesh/replace.py`). And a body made at the origin and translated into "
+             "place is a located shape, which OpenCASCADE's booleans handle 10 x slower "
+             "(200 spheres and a box: 1.06 s against 0.11 s); bodies are made at their "
+             "centres and turned about them.", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
