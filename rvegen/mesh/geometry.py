@@ -74,32 +74,37 @@ def _solid(occ: Any, kind: int, center, rotation, dims, frame=None) -> int:
     """One body as an OCC volume tag; ``frame`` turns a round body's parametrisation
     (its poles and seam, :mod:`rvegen.mesh.poles`) before the body is placed.
 
-    Each body is made at its centre and turned about it, never translated there:
+    A sphere is made at its centre and turned about it, never translated there:
     OpenCASCADE keeps a translation as a location on the shape, and a fragment
     of located shapes is ten times slower (200 spheres and a box: 1.06 s made at
     the origin and translated, 0.11 s made in place; a rotation about the
-    centre costs nothing).
+    centre costs nothing). Ellipsoids and cones are still made at the origin
+    and moved: an ellipsoid is a B-spline whose approximation depends on where
+    it is stretched, and made in place it meshed differently (an interphase
+    test's worst element 0.129 -> 0.084), so they keep the shapes the
+    robustness study certified.
     """
     frame = np.eye(3) if frame is None else np.asarray(frame)
     c = tuple(float(v) for v in center)
     if kind == SPHERE:
         tag = occ.addSphere(*c, float(dims[0]))
         _rotate(occ, tag, np.asarray(rotation) @ frame, c)
-    elif kind == ELLIPSOID:
-        tag = occ.addSphere(*c, 1.0)
-        _rotate(occ, tag, frame, c)
-        occ.dilate([(3, tag)], *c, *(float(d) for d in dims))
-        _rotate(occ, tag, rotation, c)
+        return tag
+    if kind == ELLIPSOID:
+        tag = occ.addSphere(0.0, 0.0, 0.0, 1.0)
+        _rotate(occ, tag, frame)
+        occ.dilate([(3, tag)], 0.0, 0.0, 0.0, *(float(d) for d in dims))
+        _rotate(occ, tag, rotation)
     elif kind == TRUNCATED_CONE:
         r_bottom, r_top, height = (float(d) for d in dims)
-        base = (c[0], c[1], c[2] - 0.5 * height)
         if r_top == r_bottom:  # OpenCASCADE's cone refuses equal radii: a cylinder
-            tag = occ.addCylinder(*base, 0.0, 0.0, height, r_bottom)
+            tag = occ.addCylinder(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom)
         else:
-            tag = occ.addCone(*base, 0.0, 0.0, height, r_bottom, r_top)
-        _rotate(occ, tag, rotation, c)
+            tag = occ.addCone(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom, r_top)
+        _rotate(occ, tag, rotation)
     else:
         raise ValueError(f"unknown particle kind {kind}")
+    occ.translate([(3, tag)], *c)
     return tag
 
 
