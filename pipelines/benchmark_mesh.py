@@ -71,8 +71,8 @@ def gmsh_alone(centres: np.ndarray, radius: float, size: float) -> dict:
             clock = time.perf_counter()
             call()
             timings[stage] = time.perf_counter() - clock
-        elements = sum(len(t) for t in gmsh.model.mesh.getElements(3)[1])
         tags = np.concatenate([np.asarray(t) for t in gmsh.model.mesh.getElements(3)[1]])
+        elements = len(tags)
         worst = float(np.min(gmsh.model.mesh.getElementQualities(tags, "minSICN")))
     finally:
         gmsh.finalize()

@@ -551,7 +551,7 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "`gmsh.merge` reads, and the caches rebuilt once (4.2 s at 2,764; "
              "`rvegen/mesh/replace.py`). And a body made at the origin and translated into "
              "place is a located shape, which OpenCASCADE's booleans handle 10 x slower "
-             "(200 spheres and a box: 1.06 s against 0.11 s); bodies are made at their "
+             "(200 spheres and a box: 1.06 s against 0.11 s); spheres are made at their "
              "centres and turned about them.", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
