@@ -61,7 +61,7 @@ class Bed:
 
     def __init__(self, size: tuple[float, float, float], cell: float, r_max: float,
                  capacity: int = 1024):
-        from rvegen.sequential.grid import Grid
+        from rvegen.sequential.grid import FOUND_COLUMNS, Grid
 
         self.size: tuple[float, float, float] = (float(size[0]), float(size[1]), float(size[2]))
         self.r_max = float(r_max)
@@ -70,15 +70,11 @@ class Bed:
         self.radius = np.zeros(capacity)
         self.n = 0
         self.top = 0.0
-        self.buf = np.zeros(capacity, dtype=np.int64)
-
-    def _arrays(self) -> tuple:
-        g = self.grid
-        return (g.params, g.shape, g.head, g.next_entry, g.entry_sphere, g.counters, g.stamp)
+        self.buf = np.zeros((capacity, FOUND_COLUMNS))
 
     def add(self, center: NDArray[np.float64], radius: float) -> None:
         """Place a sphere as it is (the caller vouches that it is valid)."""
-        from rvegen.sequential.grid import grid_insert
+        from rvegen.sequential.grid import FOUND_COLUMNS, grid_insert
 
         if radius > self.r_max:
             raise ValueError(f"radius {radius} exceeds the bed's r_max {self.r_max}")
@@ -86,16 +82,15 @@ class Bed:
             capacity = 2 * self.n
             self.center = np.concatenate([self.center, np.zeros((self.n, 3))])
             self.radius = np.concatenate([self.radius, np.zeros(self.n)])
-            self.buf = np.zeros(capacity, dtype=np.int64)
-            self.grid.reserve(capacity)
+            self.buf = np.zeros((capacity, FOUND_COLUMNS))
+        self.grid.reserve(self.radius.size, 1)
         c = np.array(center, dtype=np.float64)
         c[0] %= self.size[0]
         c[1] %= self.size[1]
         self.center[self.n] = c
         self.radius[self.n] = radius
         g = self.grid
-        grid_insert(self.n, c, float(radius), g.params, g.shape, g.head, g.next_entry,
-                    g.entry_sphere, g.counters)
+        grid_insert(self.n, c, float(radius), g.params, g.shape, g.head, g.entries, g.counters)
         self.n += 1
         self.top = max(self.top, c[2] + radius)
 
@@ -115,7 +110,7 @@ class Bed:
         step = step_angle if rolling == "step" else 0.0
         z_start = max(self.top, radius) + radius + 1e-9 * radius
         status = drop_trial(float(x) % self.size[0], float(y) % self.size[1], float(radius),
-                            float(azimuth), z_start, self.center, self.radius, self._arrays(),
+                            float(azimuth), z_start, self.grid.arrays(),
                             self.buf, step, max_events, CONTACT_EPS * radius, out, counts)
         return Drop(out.copy(), float(radius), _STATUS[int(status)], int(counts[0]),
                     int(counts[1]))

@@ -25,13 +25,13 @@ import numpy as np
 TWO_PI = 2.0 * math.pi
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def travel(phi, phi0, s):
     """Travel angle in ``[0, 2 pi)`` from ``phi0`` to ``phi`` in direction ``s``."""
     return ((phi - phi0) * s) % TWO_PI
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def circle_point(circle, phi, out):
     """Write the point of ``circle`` at angle ``phi`` to ``out``."""
     c, s = math.cos(phi), math.sin(phi)
@@ -40,7 +40,7 @@ def circle_point(circle, phi, out):
         out[i] = circle[i] + rho * (c * circle[3 + i] + s * circle[6 + i])
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def first_entry(A, B, C, phi0, s, psi_min, psi_max):
     """First travel angle in ``(psi_min, psi_max]`` where ``A cos + B sin - C`` turns negative.
 
@@ -65,7 +65,7 @@ def first_entry(A, B, C, phi0, s, psi_min, psi_max):
     return best
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def height_crossing(circle, z_target, phi0, s, psi_min, psi_end):
     """First travel angle in ``[psi_min, psi_end]`` at height ``z_target`` (or ``inf``)."""
     amplitude = circle[9] * circle[8]
@@ -83,7 +83,7 @@ def height_crossing(circle, z_target, phi0, s, psi_min, psi_end):
     return best
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def obstacle_coefficients(circle, center):
     """Coefficients ``A, B, C`` of the contact equation with an obstacle at ``center``.
 
@@ -99,7 +99,7 @@ def obstacle_coefficients(circle, center):
     return A, B, C
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def near_circle(circle, dx, dy, dz, reach):
     """Whether a ball of radius ``reach`` at offset ``(dx, dy, dz)`` from the centre meets the circle.
 
@@ -116,7 +116,7 @@ def near_circle(circle, dx, dy, dz, reach):
     return h2 + (q - circle[9]) ** 2 < reach * reach * (1.0 + 1e-9)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def arc_bounds(circle, phi0, s, psi_end, margin, lo, hi):
     """Bounding box of the arc ``phi0 .. phi0 + s psi_end``, grown by ``margin``.
 
@@ -124,11 +124,13 @@ def arc_bounds(circle, phi0, s, psi_end, margin, lo, hi):
     arc's ends and the angles ``d_i`` and ``d_i + pi`` when the arc passes them.
     """
     rho = circle[9]
+    end_phi = phi0 + s * psi_end
+    cos0, sin0 = math.cos(phi0), math.sin(phi0)
+    cos1, sin1 = math.cos(end_phi), math.sin(end_phi)
     for i in range(3):
         ai, bi = circle[3 + i], circle[6 + i]
-        start = ai * math.cos(phi0) + bi * math.sin(phi0)
-        end_phi = phi0 + s * psi_end
-        end = ai * math.cos(end_phi) + bi * math.sin(end_phi)
+        start = ai * cos0 + bi * sin0
+        end = ai * cos1 + bi * sin1
         low, high = min(start, end), max(start, end)
         amplitude = math.hypot(ai, bi)
         d = math.atan2(bi, ai)

@@ -35,32 +35,32 @@ _EPS_FEASIBLE = 1e-12
 _EPS_MOVE = 1e-10
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", inline="always")
 def min_image(d, length):
     """Shortest periodic representative of a coordinate difference."""
     return d - length * math.floor(d / length + 0.5)
 
 
-@nb.njit(cache=True, error_model="numpy")
-def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi):
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def find_contacts(p, r, grid, buf, eps, ids, pos, reach, lo, hi):
     """Spheres touching the sphere ``(p, r)`` within ``eps``; returns their count.
 
     ``ids`` gets their rows, ``pos`` their centres in the periodic image nearest
     ``p``, ``reach`` the contact distances ``r + r_k``; ``lo`` and ``hi`` are
     scratch (3 each).
     """
-    params, shape, head, nxt, ent, counters, stamp = grid
+    params, shape, head, entries, counters, stamp = grid
     for i in range(3):
         lo[i] = p[i] - r - eps
         hi[i] = p[i] + r + eps
-    count = grid_query(lo, hi, params, shape, head, nxt, ent, counters, stamp, buf)
+    count = grid_query(lo, hi, params, shape, head, entries, counters, stamp, buf)
     n = 0
     for q in range(count):
-        k = buf[q]
-        dx = min_image(cen[k, 0] - p[0], params[3])
-        dy = min_image(cen[k, 1] - p[1], params[4])
-        dz = cen[k, 2] - p[2]
-        contact = r + rad[k]
+        k = int(buf[q, 4])
+        dx = min_image(buf[q, 0] - p[0], params[3])
+        dy = min_image(buf[q, 1] - p[1], params[4])
+        dz = buf[q, 2] - p[2]
+        contact = r + buf[q, 3]
         gap = math.sqrt(dx * dx + dy * dy + dz * dz) - contact
         if gap < eps and n < MAX_CONTACTS:
             ids[n] = k
@@ -72,7 +72,7 @@ def find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi):
     return n
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def unit_normals(p, pos, n, out, distance):
     """Unit vectors from the supports ``pos[:n]`` to ``p`` into ``out``, lengths into ``distance``."""
     for k in range(n):
@@ -86,14 +86,14 @@ def unit_normals(p, pos, n, out, distance):
             out[k, i] /= d
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def det3(a, b, c):
     """Determinant of the 3 x 3 matrix with columns ``a``, ``b``, ``c``."""
     return (a[0] * (b[1] * c[2] - b[2] * c[1]) - b[0] * (a[1] * c[2] - a[2] * c[1])
             + c[0] * (a[1] * b[2] - a[2] * b[1]))
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _feasible(normals, n, v, skip_a, skip_b):
     norm = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     for k in range(n):
@@ -104,7 +104,7 @@ def _feasible(normals, n, v, skip_a, skip_b):
     return True
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _stable_triple(normals, n):
     for i in range(n):
         for j in range(i + 1, n):
@@ -132,7 +132,7 @@ def decide(p, pos, n, v):
     return decide_into(p, pos, n, v, -1, np.empty((n, 3)), np.empty(n))
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def decide_into(p, pos, n, v, need, normals, distance):
     """:func:`decide` among the motions that keep support ``need`` (``-1``: any).
 

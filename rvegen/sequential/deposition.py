@@ -148,10 +148,12 @@ def _lanes_and_window(container: Container, populations: tuple[Population, ...],
 
 def _lane_arrays(lanes: int, capacity: int):
     """Each lane's query stamps and buffer for ``capacity`` spheres (None when sequential)."""
+    from rvegen.sequential.grid import FOUND_COLUMNS
+
     if lanes < 2:
         return None, None
     return (np.zeros((lanes, capacity), dtype=np.int64),
-            np.zeros((lanes, capacity), dtype=np.int64))
+            np.zeros((lanes, capacity, FOUND_COLUMNS)))
 
 
 def _stop_reason(n: int, max_particles: int, sequence: np.ndarray | None, consumed: int) -> str:
@@ -207,7 +209,7 @@ def deposit(
     those spheres are dropped, in a seeded random order; one that is rejected is
     not dropped again, so the bed holds fewer when the box is too small.
     """
-    from rvegen.sequential.grid import Grid
+    from rvegen.sequential.grid import FOUND_COLUMNS, Grid
     from rvegen.sequential.kernel import deposit_batch, deposit_batch_parallel
 
     started = time.perf_counter()
@@ -223,7 +225,7 @@ def deposit(
     center = np.zeros((capacity, 3))
     radius = np.zeros(capacity)
     phase = np.zeros(capacity, dtype=np.int64)
-    buf = np.zeros(capacity, dtype=np.int64)
+    buf = np.zeros((capacity, FOUND_COLUMNS))
     state = np.zeros(8, dtype=np.int64)
     stop_after = spec.stop_after_rejections or default_stop_after(container, populations)
     max_particles = spec.max_particles or (1 << 62)
@@ -240,14 +242,13 @@ def deposit(
             center = np.concatenate([center, np.zeros((capacity - center.shape[0], 3))])
             radius = np.concatenate([radius, np.zeros(capacity - radius.shape[0])])
             phase = np.concatenate([phase, np.zeros(capacity - phase.shape[0], dtype=np.int64)])
-            buf = np.zeros(capacity, dtype=np.int64)
-            grid.reserve(capacity)
+            buf = np.zeros((capacity, FOUND_COLUMNS))
             lane_stamps, lane_bufs = _lane_arrays(lanes, capacity)
+        grid.reserve(capacity, BATCH)
         phases, radii, drops, azimuths = _draw_batch(rng, populations, spec.trials, sequence,
                                                      consumed)
         size = BATCH if sequence is None else min(BATCH, sequence.size - consumed)
-        grid_arrays = (grid.params, grid.shape, grid.head, grid.next_entry, grid.entry_sphere,
-                       grid.counters, grid.stamp)
+        grid_arrays = grid.arrays()
         if lanes > 1:
             used = deposit_batch_parallel(center, radius, phase, state, grid_arrays, buf,
                                           radii[:size], phases[:size], drops[:size],

@@ -22,6 +22,14 @@ coplanar normals) by one that keeps that sphere
 computes the next spheres' drops at once and keeps exactly the same packing, by
 redoing every drop that a sphere kept before it could have changed (each trial
 records its footprint, the boxes it asked the grid about).
+
+Speed: every array handed to a compiled function costs numba two atomic
+reference-count operations per call, and the kernel passes dozens per leg (13 %
+of the deposition's time, measured with ``perf``). Kernels that allocate
+nothing are therefore compiled without reference counting (``_nrt=False``),
+and the grid scans with the loops over their candidates are inlined into
+their callers (``inline="always"``). Neither changes a floating-point
+operation: the packings are the same bit for bit.
 """
 
 from __future__ import annotations
@@ -69,8 +77,8 @@ _GOLDEN = math.pi * (3.0 - math.sqrt(5.0))
 _OBSTACLE_COLUMNS = 7
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi):
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _fall(p, r, grid, buf, ids, n_contacts, lo, hi):
     """Drop ``p`` vertically onto the highest sphere below it, or the floor.
 
     Layers of cells are scanned from the top; the scan stops once no lower
@@ -78,7 +86,7 @@ def _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi):
     ones being left) are skipped. Returns the row hit, or -1 for the floor.
     ``lo`` and ``hi`` are scratch.
     """
-    params, shape, head, nxt, ent, counters, stamp = grid
+    params, shape, head, entries, counters, stamp = grid
     lo[0], lo[1], lo[2] = p[0] - r, p[1] - r, 0.0
     hi[0], hi[1], hi[2] = p[0] + r, p[1] + r, 0.0
     half = 0.5 * params[2]
@@ -87,22 +95,22 @@ def _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi):
     best_z = r
     best = -1
     for layer in range(grid_layer(p[2] + r + half, params, shape), -1, -1):
-        count = grid_scan(lo, hi, layer, layer, 0, params, shape, head, nxt, ent, mark, stamp, buf)
+        count = grid_scan(lo, hi, layer, layer, 0, params, shape, head, entries, mark, stamp, buf)
         for q in range(count):
-            k = buf[q]
+            k = int(buf[q, 4])
             skip = False
             for c in range(n_contacts):
                 if ids[c] == k:
                     skip = True
             if skip:
                 continue
-            dx = min_image(cen[k, 0] - p[0], params[3])
-            dy = min_image(cen[k, 1] - p[1], params[4])
-            reach = r + rad[k]
+            dx = min_image(buf[q, 0] - p[0], params[3])
+            dy = min_image(buf[q, 1] - p[1], params[4])
+            reach = r + buf[q, 3]
             d2 = dx * dx + dy * dy
             if d2 >= reach * reach:
                 continue
-            z = cen[k, 2] + math.sqrt(reach * reach - d2)
+            z = buf[q, 2] + math.sqrt(reach * reach - d2)
             if z <= p[2] + 1e-12 * reach and z > best_z:
                 best_z = z
                 best = k
@@ -112,7 +120,7 @@ def _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi):
     return best
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _arc_circle(p, support, az, circle):
     """Vertical great circle over one support; returns ``(phi0, s, psi_end, used_az)``.
 
@@ -124,7 +132,7 @@ def _arc_circle(p, support, az, circle):
     used_az = horizontal < 1e-12 * rho
     if used_az:
         dx, dy, horizontal = math.cos(az), math.sin(az), 1.0
-    circle[0:3] = support
+    circle[0], circle[1], circle[2] = support[0], support[1], support[2]
     circle[3], circle[4], circle[5] = dx / horizontal, dy / horizontal, 0.0
     circle[6], circle[7], circle[8] = 0.0, 0.0, 1.0
     circle[9] = rho
@@ -132,7 +140,7 @@ def _arc_circle(p, support, az, circle):
     return phi0, -1.0, max(phi0, 0.0), used_az
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _ring_circle(p, a, b, v, az, circle):
     """Circle of centres touching two supports; returns ``(phi0, s, psi_end, used_az)``.
 
@@ -167,7 +175,7 @@ def _ring_circle(p, a, b, v, az, circle):
     return phi0, s, travel(-0.5 * math.pi, phi0, s), used_az
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _release_height(p, a, b):
     """Height at which support ``a`` of a two-support roll stops carrying the sphere.
 
@@ -185,9 +193,9 @@ def _release_height(p, a, b):
     return (a[2] / ra - c * b[2] / rb) / slope
 
 
-@nb.njit(cache=True, error_model="numpy")
-def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a, skip_b, ids,
-                    n_contacts, lo, hi, obstacles):
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _path_obstacles(circle, phi0, s, psi_end, p, r, grid, buf, skip_a, skip_b, ids, n_contacts,
+                    lo, hi, obstacles):
     """Images of the spheres the path may meet, as rows ``(x, y, z, R^2, limit^2, touching, gap)``.
 
     ``R`` is the contact distance; ``limit`` the squared distance below which
@@ -198,34 +206,34 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
     the start ``p`` to the contact sphere, ``|p - c| - R``. The rows go to ``obstacles``,
     or to a larger copy of it when it is full (returned with the count).
     """
-    params, shape, head, nxt, ent, counters, stamp = grid
+    params, shape, head, entries, counters, stamp = grid
     arc_bounds(circle, phi0, s, psi_end, r, lo, hi)
-    count = grid_query(lo, hi, params, shape, head, nxt, ent, counters, stamp, buf)
+    count = grid_query(lo, hi, params, shape, head, entries, counters, stamp, buf)
     n = 0
     for q in range(count):
-        k = buf[q]
+        k = int(buf[q, 4])
         if k == skip_a or k == skip_b:
             continue
         touching = -1
         for c in range(n_contacts):
             if ids[c] == k:
                 touching = c
-        contact = r + rad[k]
+        contact = r + buf[q, 3]
         limit = circle[9] + contact
         # only a sphere that meets the arc's box (grown by r) can be met on the arc; the
         # grid hands over whole cells, and the test on the whole circle below is looser
-        slack = rad[k] + 1e-6 * contact
-        if cen[k, 2] < lo[2] - slack or cen[k, 2] > hi[2] + slack:
+        slack = buf[q, 3] + 1e-6 * contact
+        if buf[q, 2] < lo[2] - slack or buf[q, 2] > hi[2] + slack:
             continue
-        dz = cen[k, 2] - circle[2]
+        dz = buf[q, 2] - circle[2]
         if abs(dz) > limit:
             continue
         # images other than the nearest are at least half a period away: only a period
         # shorter than twice the reach needs them
         x_images = 1 if params[3] > 2.0 * limit else 3
         y_images = 1 if params[4] > 2.0 * limit else 3
-        dx0 = min_image(cen[k, 0] - circle[0], params[3])
-        dy0 = min_image(cen[k, 1] - circle[1], params[4])
+        dx0 = min_image(buf[q, 0] - circle[0], params[3])
+        dy0 = min_image(buf[q, 1] - circle[1], params[4])
         for ix in range(x_images):
             dx = dx0 + (ix - x_images // 2) * params[3]
             if abs(dx) > limit or not lo[0] - slack <= circle[0] + dx <= hi[0] + slack:
@@ -243,7 +251,7 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
                     grown[:n] = obstacles
                     obstacles = grown
                 row = obstacles[n]
-                row[0], row[1], row[2] = circle[0] + dx, circle[1] + dy, cen[k, 2]
+                row[0], row[1], row[2] = circle[0] + dx, circle[1] + dy, buf[q, 2]
                 row[3] = contact * contact
                 row[4] = row[3]
                 row[5] = touching
@@ -255,7 +263,7 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid, buf, skip_a,
     return obstacles, n
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
     """Travel angle of the first event in closed form; returns ``(psi, is_floor)``.
 
@@ -293,7 +301,7 @@ def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
     return psi, floor
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _entered_contact(circle, phi0, s, psi, obstacles, n_obs):
     """Index into ``ids`` of a sphere touching at the start that the leg ``[0, psi]`` runs into.
 
@@ -345,7 +353,7 @@ def _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights, 
             return psi, False
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _solve_small(gram, rhs, n, out):
     """Solve an ``n x n`` (n <= 3) system by Cramer's rule; False when singular."""
     if n == 1:
@@ -367,7 +375,7 @@ def _solve_small(gram, rhs, n, out):
     return True
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _polish(p, pos, reach, n, work):
     """Two Gauss-Newton steps putting ``p`` back at the contact distances of its supports.
 
@@ -389,7 +397,7 @@ def _polish(p, pos, reach, n, work):
                 p[i] -= jac[k, i] * y[k]
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _widen(box, x0, y0, params, xlo, xhi, ylo, yhi, zlo, zhi):
     """Grow a footprint box by a query box, moved to the image nearest the drop point.
 
@@ -410,7 +418,7 @@ def _widen(box, x0, y0, params, xlo, xhi, ylo, yhi, zlo, zhi):
     box[5] = max(box[5], zhi)
 
 
-@nb.njit(cache=True, error_model="numpy")
+@nb.njit(cache=True, error_model="numpy", _nrt=False)
 def _meets_footprint(footprint, c, radius, params):
     """Whether a sphere's bounding box meets either box of a footprint, in any periodic image.
 
@@ -445,7 +453,7 @@ def trial_scratch():
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts):
+def drop_trial(x, y, r, az, z_start, grid, buf, step, max_events, eps, out, counts):
     """Drop one sphere of radius ``r`` at ``(x, y)``; its resting centre goes to ``out``.
 
     ``step == 0`` rolls exactly, ``step > 0`` in increments of ``step``
@@ -453,12 +461,12 @@ def drop_trial(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps,
     Returns ``OK``, ``FLOOR_REST``, ``TOO_MANY_EVENTS`` or ``DEGENERATE``.
     """
     footprint = np.empty((2, 6))
-    return drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out,
+    return drop_with(x, y, r, az, z_start, grid, buf, step, max_events, eps, out,
                      counts, trial_scratch(), footprint)
 
 
 @nb.njit(cache=True, error_model="numpy")
-def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, out, counts,
+def drop_with(x, y, r, az, z_start, grid, buf, step, max_events, eps, out, counts,
               scratch, footprint):
     """:func:`drop_trial` with the scratch arrays of :func:`trial_scratch`.
 
@@ -483,7 +491,7 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
         if state == FALL:
             z_before = p[2]
             first_fall = z_before == z_start
-            _fall(p, r, cen, rad, grid, buf, ids, n_contacts, lo, hi)
+            _fall(p, r, grid, buf, ids, n_contacts, lo, hi)
             _widen(column if first_fall else region, x, y, params, p[0] - r, p[0] + r,
                    p[1] - r, p[1] + r, p[2] - r, math.inf if first_fall else z_before)
             if p[2] <= r:
@@ -492,7 +500,7 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
                 return FLOOR_REST
             fresh = False
         if not fresh:
-            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi)
+            n_contacts = find_contacts(p, r, grid, buf, eps, ids, pos, reach, lo, hi)
             _widen(region, x, y, params, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
         fresh = False
         state, a, b = decide_into(p, pos, n_contacts, v, -1, normals, distance)
@@ -520,9 +528,8 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
                 skip_b = ids[b]
             else:
                 return DEGENERATE
-            obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, cen, rad, grid,
-                                               buf, ids[a], skip_b, ids, n_contacts, lo, hi,
-                                               obstacles)
+            obstacles, n_obs = _path_obstacles(circle, phi0, s, psi_end, p, r, grid, buf, ids[a],
+                                               skip_b, ids, n_contacts, lo, hi, obstacles)
             _widen(region, x, y, params, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
             counts[2] += used_az
             if step > 0.0:
@@ -560,7 +567,7 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
             out[:] = p
             return FLOOR_REST
         if step == 0.0:
-            n_contacts = find_contacts(p, r, cen, rad, grid, buf, eps, ids, pos, reach, lo, hi)
+            n_contacts = find_contacts(p, r, grid, buf, eps, ids, pos, reach, lo, hi)
             _widen(region, x, y, params, lo[0], hi[0], lo[1], hi[1], lo[2], hi[2])
             if 0 < n_contacts <= 3:
                 _polish(p, pos, reach, n_contacts, work)
@@ -571,7 +578,7 @@ def drop_with(x, y, r, az, z_start, cen, rad, grid, buf, step, max_events, eps, 
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _drop_sphere(r, drops, azimuths, z_top, cen, rad, grid, buf, step, max_events, eps, counts,
+def _drop_sphere(r, drops, azimuths, z_top, grid, buf, step, max_events, eps, counts,
                  scratch, out, best, footprints):
     """The lowest resting place of ``len(drops)`` trial drops of one sphere (shaking).
 
@@ -586,7 +593,7 @@ def _drop_sphere(r, drops, azimuths, z_top, cen, rad, grid, buf, step, max_event
     for t in range(drops.shape[0]):
         z_start = max(z_top, r) + r + 1e-9 * r
         status = drop_with(drops[t, 0] * params[3], drops[t, 1] * params[4], r, azimuths[t],
-                           z_start, cen, rad, grid, buf, step, max_events, eps * r, out, counts,
+                           z_start, grid, buf, step, max_events, eps * r, out, counts,
                            scratch, footprints[t])
         if status == OK or status == FLOOR_REST:
             if out[2] < best_z:
@@ -601,7 +608,7 @@ def _drop_sphere(r, drops, azimuths, z_top, cen, rad, grid, buf, step, max_event
 @nb.njit(cache=True, error_model="numpy")
 def _place(item, best_z, best, best_floor, r, cen, rad, phase, phases, state, grid, settings):
     """Keep (or reject) one sphere as the sequential rule does; True when filling must stop."""
-    params, shape, head, nxt, ent, counters, stamp = grid
+    params, shape, head, entries, counters, stamp = grid
     if best_z > settings[0]:
         state[1] += 1
         state[2] += 1
@@ -610,7 +617,7 @@ def _place(item, best_z, best, best_floor, r, cen, rad, phase, phases, state, gr
         cen[n] = best
         rad[n] = r
         phase[n] = phases[item]
-        grid_insert(n, best, r, params, shape, head, nxt, ent, counters)
+        grid_insert(n, best, r, params, shape, head, entries, counters)
         state[0] += 1
         state[1] = 0
         state[6] += best_floor
@@ -636,8 +643,8 @@ def deposit_batch(cen, rad, phase, state, grid, buf, radii, phases, drops, azimu
     footprints = np.empty((drops.shape[1], 2, 6))
     for item in range(radii.shape[0]):
         r = radii[item]
-        best_z, best_floor, failed = _drop_sphere(r, drops[item], azimuths[item], settings[6], cen,
-                                                  rad, grid, buf, step, max_events, eps, counts,
+        best_z, best_floor, failed = _drop_sphere(r, drops[item], azimuths[item], settings[6],
+                                                  grid, buf, step, max_events, eps, counts,
                                                   scratch, out, best, footprints)
         state[3] += failed
         if _place(item, best_z, best, best_floor, r, cen, rad, phase, phases, state, grid,
@@ -665,7 +672,7 @@ def deposit_batch_parallel(cen, rad, phase, state, grid, buf, radii, phases, dro
     before it, so it stands the next time. ``state[7]`` counts the spheres
     dropped again.
     """
-    params, shape, head, nxt, ent, counters, stamp = grid
+    params, shape, head, entries, counters, stamp = grid
     step, max_events, eps = settings[1], int(settings[2]), settings[3]
     lanes = lane_stamps.shape[0]
     trials = drops.shape[1]
@@ -693,7 +700,7 @@ def deposit_batch_parallel(cen, rad, phase, state, grid, buf, radii, phases, dro
         z_top = settings[6]
         base = counts[1]
         for lane in prange(lanes):
-            lane_grid = (params, shape, head, nxt, ent, lane_counters[lane], lane_stamps[lane])
+            lane_grid = (params, shape, head, entries, lane_counters[lane], lane_stamps[lane])
             lane_scratch = trial_scratch()
             lane_out = np.empty(3)
             lane_counts = np.zeros(3, dtype=np.int64)
@@ -701,8 +708,8 @@ def deposit_batch_parallel(cen, rad, phase, state, grid, buf, radii, phases, dro
                 k = todo[u]
                 j = k % size
                 lane_counts[0], lane_counts[1], lane_counts[2] = 0, base, 0
-                z, floor, failed = _drop_sphere(radii[k], drops[k], azimuths[k], z_top, cen, rad,
-                                                lane_grid, lane_bufs[lane], step, max_events, eps,
+                z, floor, failed = _drop_sphere(radii[k], drops[k], azimuths[k], z_top, lane_grid,
+                                                lane_bufs[lane], step, max_events, eps,
                                                 lane_counts, lane_scratch, lane_out, res_best[j],
                                                 res_foot[j])
                 res_z[j] = z
