@@ -280,37 +280,66 @@ def pair_histogram(center: FloatArray, box: FloatArray, periodic: NDArray[np.boo
                       n_bins * dr, HISTOGRAM_SPLIT)
     key = np.ascontiguousarray(np.asarray(key, dtype=np.int64)[cells[1]])
     capacity = _run_capacity(n_bins * dr, cells[3], cells[4], cells[6])
+    columns = np.ascontiguousarray(cells[0].T)
     counts = _histogram(*cells, key, n_keys, n_bins, float(dr), capacity,  # type: ignore[call-arg]
-                        _chunks(center.shape[0]))
+                        _chunks(center.shape[0]), columns)
     return counts.reshape(n_keys, n_keys, n_bins)
+
+
+#: distances of one run of candidates computed at once (a loop numba vectorises)
+_BLOCK = 256
 
 
 @nb.njit(cache=True, parallel=True)
 def _histogram(coords, order, cell_start, shape, width, size, periodic, key, n_keys, n_bins, dr,
-               capacity, chunks):
+               capacity, chunks, columns):
+    """Unordered pair counts by ``(key[i], key[j], bin)``, each pair once (symmetrised after).
+
+    ``columns`` holds ``coords`` as three contiguous rows, so the distances of a
+    run of candidates are computed in vector registers, as ``sqrt(d^2) * (1 / dr)``
+    clipped to ``n_bins + 1/2``; every candidate is then counted without a branch,
+    those past the last bin in a spare bin ``n_bins``. A quotient within ``1e-9``
+    of a whole number (a distance on a bin edge: contact distances are) is done
+    again exactly as ``int(sqrt(d^2) / dr)``; elsewhere the two agree, as the
+    product is within a few ulps of the quotient. The counts are those of one
+    division per pair.
+    """
     n = coords.shape[0]
     r_max = n_bins * dr
     r2 = r_max * r_max
-    per = n_keys * n_keys * n_bins
-    partial = np.zeros((chunks, per), dtype=np.int64)
+    inv = 1.0 / dr
+    clip = n_bins + 0.5
+    stride = n_bins + 1
+    partial = np.zeros((chunks, n_keys * n_keys * stride), dtype=np.int64)
+    xs, ys, zs = columns[0], columns[1], columns[2]
     for chunk in nb.prange(chunks):
         hist = partial[chunk]
         runs = np.empty((capacity, 5))
+        quotient = np.empty(_BLOCK)
         for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
-            xa, ya, za = coords[a, 0], coords[a, 1], coords[a, 2]
-            ka = key[a]
+            xa, ya, za = xs[a], ys[a], zs[a]
+            row = key[a] * n_keys
             n_runs = _runs(xa, ya, za, r_max, cell_start, shape, width, size, periodic, a, runs)
             for k in range(n_runs):
                 sx, sy, sz = runs[k, 2], runs[k, 3], runs[k, 4]
-                for b in range(int(runs[k, 0]), int(runs[k, 1])):
-                    ex, ey, ez = _separation(xa, ya, za, coords, b, sx, sy, sz)
-                    d2 = ex * ex + ey * ey + ez * ez
-                    if d2 >= r2:
-                        continue
-                    bin_ = int(math.sqrt(d2) / dr)
-                    if bin_ >= n_bins:
-                        continue
-                    kb = key[b]
-                    hist[(ka * n_keys + kb) * n_bins + bin_] += 1
-                    hist[(kb * n_keys + ka) * n_bins + bin_] += 1
-    return partial.sum(axis=0)
+                first, end = int(runs[k, 0]), int(runs[k, 1])
+                while first < end:
+                    m = min(end - first, _BLOCK)
+                    for i in range(m):
+                        b = first + i
+                        ex = (xa - xs[b]) - sx
+                        ey = (ya - ys[b]) - sy
+                        ez = (za - zs[b]) - sz
+                        quotient[i] = min(math.sqrt(ex * ex + ey * ey + ez * ez) * inv, clip)
+                    for i in range(m):
+                        q = quotient[i]
+                        bin_ = int(q)
+                        fraction = q - bin_
+                        if fraction < 1e-9 or fraction > 1.0 - 1e-9:
+                            ex, ey, ez = _separation(xa, ya, za, coords, first + i, sx, sy, sz)
+                            d2 = ex * ex + ey * ey + ez * ez
+                            bin_ = n_bins if d2 >= r2 else min(int(math.sqrt(d2) / dr), n_bins)
+                        hist[(row + key[first + i]) * stride + bin_] += 1
+                    first += m
+    counts = partial.sum(axis=0).reshape(n_keys, n_keys, stride)[:, :, :n_bins]
+    return (counts + counts.transpose(1, 0, 2)).reshape(-1)

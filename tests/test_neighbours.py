@@ -101,6 +101,35 @@ def test_histogram_matches_brute_force(seed):
     assert np.array_equal(got, brute_histogram(center, box, periodic, key, 3, r_max, dr))
 
 
+@pytest.mark.parametrize("spacing, dr", [(0.3, 0.1), (1.0, 0.05), (0.7, 0.07), (2.0, 0.1)])
+def test_histogram_of_a_lattice_matches_brute_force_on_the_bin_edges(spacing, dr):
+    """Lattice distances (0.3, 0.6, 0.9, ... with dr = 0.1) sit on or next to bin edges, where
+    ``sqrt(d2) * (1 / dr)`` and ``sqrt(d2) / dr`` can fall either side of a whole number."""
+    steps = np.arange(5, dtype=np.float64) * spacing
+    center = np.stack(np.meshgrid(steps, steps, steps, indexing="ij"), axis=-1).reshape(-1, 3)
+    center += 0.25 * spacing
+    box = np.array([[0.0, 0.0, 0.0], [5 * spacing, 5 * spacing, 5 * spacing]])
+    periodic = np.array([True, True, False])
+    key = np.arange(center.shape[0]) % 2
+    n_bins = int(math.floor(2.5 * spacing / dr + 1e-9))
+    got = pair_histogram(center, box, periodic, key, 2, n_bins * dr, dr)
+    # the oracle: the same separations (neighbour_pairs rounds them as the histogram
+    # does), each binned by one division, as the kernel did before it multiplied
+    first, second, separation = neighbour_pairs(center, box, periodic, n_bins * dr)
+    d2 = (separation[:, 0] * separation[:, 0] + separation[:, 1] * separation[:, 1]
+          + separation[:, 2] * separation[:, 2])
+    inside = d2 < (n_bins * dr) ** 2
+    bins = (np.sqrt(d2[inside]) / dr).astype(np.int64)
+    ok = bins < n_bins
+    expected = np.zeros((2, 2, n_bins), dtype=np.int64)
+    ka, kb = key[first[inside][ok]], key[second[inside][ok]]
+    np.add.at(expected, (ka, kb, bins[ok]), 1)
+    np.add.at(expected, (kb, ka, bins[ok]), 1)
+    on_edges = np.abs(np.sqrt(d2[inside]) / dr - np.round(np.sqrt(d2[inside]) / dr)) < 1e-9
+    assert on_edges.sum() > 100  # the case this test is for
+    assert np.array_equal(got, expected)
+
+
 def test_results_do_not_depend_on_the_thread_count():
     rng = np.random.default_rng(7)
     box = np.array([[0.0, 0.0, 0.0], [30.0, 30.0, 10.0]])
