@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.errors import InputError
-from rvegen.neighbours import neighbour_pairs, pair_histogram
+from rvegen.neighbours import contact_counts, neighbour_pairs, pair_histogram
 from rvegen.packing import Packing
 
 __all__ = [
@@ -145,9 +145,10 @@ def coordination_numbers(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     The coordination number of Zhou, Zhang & Chen (2009): the number of
     spheres in contact with a given sphere, with contacts as in :func:`contacts`.
     """
-    first, second = _touching(packing, tolerance)
-    return (np.bincount(first, minlength=packing.n)
-            + np.bincount(second, minlength=packing.n)).astype(np.int64)
+    _require_spheres(packing, "coordination_numbers")
+    if tolerance < 0:
+        raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
+    return contact_counts(packing.center, packing.box, packing.periodic, packing.radius, tolerance)
 
 
 def coordination_histogram(numbers: IntArray) -> list[int]:

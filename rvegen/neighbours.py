@@ -20,7 +20,7 @@ import numba as nb
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["neighbour_pairs", "cell_list", "pair_histogram"]
+__all__ = ["contact_counts", "neighbour_pairs", "cell_list", "pair_histogram"]
 
 #: cells per search distance: the pair search (short reach, few centres per cell)
 #: and the histogram (a reach of many diameters) have their own optimum
@@ -96,6 +96,65 @@ def neighbour_pairs(
     return first, second, separation
 
 
+def contact_counts(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_],
+                   radius: FloatArray, tolerance: float) -> IntArray:
+    """Number of spheres touching each sphere, without listing the pairs.
+
+    A pair touches when ``|c_i - c_j| - r_i - r_j <= tolerance * min(r_i, r_j)``;
+    each periodic image is a contact of its own, and a sphere touching its own
+    image counts it twice (once from each side), as counting both ends of every
+    pair of :func:`neighbour_pairs` does. Each row looks at all its neighbours,
+    so rows never write to each other's counts and the pass runs in parallel.
+    """
+    center = np.ascontiguousarray(np.asarray(center, dtype=np.float64).reshape(-1, 3))
+    box, periodic = np.asarray(box, dtype=np.float64), np.asarray(periodic, dtype=bool)
+    n = center.shape[0]
+    grow = np.ascontiguousarray(radius, dtype=np.float64)
+    slack = float(grow.max(initial=0.0)) * float(tolerance)
+    reach = slack + 2.0 * float(grow.max(initial=0.0))
+    if n == 0:
+        return np.zeros(0, dtype=np.int64)
+    cells = cell_list(center, box, periodic, reach, PAIR_SPLIT)
+    grow = np.ascontiguousarray(grow[cells[1]])
+    capacity = _run_capacity(reach, cells[3], cells[4], cells[6])
+    counts = _contact_pass(*cells, grow, slack, float(grow.max(initial=0.0)),  # type: ignore[call-arg]
+                           float(tolerance), capacity, _chunks(n))
+    out = np.empty(n, dtype=np.int64)
+    out[cells[1]] = counts
+    return out
+
+
+@nb.njit(cache=True, parallel=True)
+def _contact_pass(coords, order, cell_start, shape, width, size, periodic, grow, cutoff, grow_max,
+                  tolerance, capacity, chunks):
+    """Touching neighbours of every row (all of them: no half of the pairs)."""
+    n = coords.shape[0]
+    counts = np.zeros(n, dtype=np.int64)
+    for chunk in nb.prange(chunks):
+        runs = np.empty((capacity, 5))
+        for a in range(chunk * n // chunks, (chunk + 1) * n // chunks):
+            xa, ya, za = coords[a, 0], coords[a, 1], coords[a, 2]
+            n_runs = _runs(xa, ya, za, cutoff + grow[a] + grow_max, cell_start, shape, width,
+                           size, periodic, -1, runs)
+            found = 0
+            for k in range(n_runs):
+                sx, sy, sz = runs[k, 2], runs[k, 3], runs[k, 4]
+                itself = sx == 0.0 and sy == 0.0 and sz == 0.0
+                for b in range(int(runs[k, 0]), int(runs[k, 1])):
+                    if itself and b == a:
+                        continue
+                    ex, ey, ez = _separation(xa, ya, za, coords, b, sx, sy, sz)
+                    d2 = ex * ex + ey * ey + ez * ez
+                    pair_reach = cutoff + grow[a] + grow[b]
+                    if d2 > pair_reach * pair_reach:
+                        continue
+                    gap = math.sqrt(d2) - (grow[a] + grow[b])
+                    if gap <= tolerance * min(grow[a], grow[b]):
+                        found += 1
+            counts[a] = found
+    return counts
+
+
 def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], reach: float,
               split: float | tuple[float, float, float] = 1.0):
     """Centres sorted into cells, for searches up to ``reach``.
@@ -112,8 +171,13 @@ def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], 
     """
     size = box[1] - box[0]
     coords = np.asarray(center, dtype=np.float64).reshape(-1, 3) - box[0]
-    wrapped = np.mod(coords, np.where(periodic, size, 1.0))
-    coords = np.where(periodic, np.where(wrapped >= size, 0.0, wrapped), coords)
+    # wrap into [0, L) on periodic axes; np.mod leaves values already there as they are,
+    # so only the others (few: packings keep their centres wrapped) are computed
+    stray = periodic & ((coords < 0.0) | (coords >= size))
+    if stray.any():
+        rows, axes = np.nonzero(stray)
+        wrapped = np.mod(coords[rows, axes], size[axes])
+        coords[rows, axes] = np.where(wrapped >= size[axes], 0.0, wrapped)
     coords -= np.where(periodic, 0.0, coords.min(axis=0, initial=0.0))
     extent = np.where(periodic, size, coords.max(axis=0, initial=0.0))
     n = max(coords.shape[0], 1)
@@ -127,11 +191,26 @@ def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], 
     shape = np.where(periodic, shape, np.floor(extent / width).astype(np.int64) + 1)
     index = np.minimum((coords / width).astype(np.int64), shape - 1)
     flat = (index[:, 0] * shape[1] + index[:, 1]) * shape[2] + index[:, 2]
-    order = np.argsort(flat, kind="stable").astype(np.int64)
-    cell_start = np.searchsorted(flat[order], np.arange(int(np.prod(shape)) + 1)).astype(np.int64)
+    order, cell_start = _counting_sort(flat, int(np.prod(shape)))
     return (np.ascontiguousarray(coords[order]), order, cell_start, shape.astype(np.int64),
             width.astype(np.float64), np.asarray(size, dtype=np.float64),
             np.asarray(periodic, dtype=np.bool_))
+
+
+@nb.njit(cache=True)
+def _counting_sort(flat, n_cells):
+    """Rows in cell order, stable (as ``argsort(kind="stable")``), and where each cell starts."""
+    start = np.zeros(n_cells + 1, dtype=np.int64)
+    for cell in flat:
+        start[cell + 1] += 1
+    for cell in range(n_cells):
+        start[cell + 1] += start[cell]
+    fill = start[:-1].copy()
+    order = np.empty(flat.size, dtype=np.int64)
+    for row in range(flat.size):
+        order[fill[flat[row]]] = row
+        fill[flat[row]] += 1
+    return order, start
 
 
 def _chunks(n: int) -> int:

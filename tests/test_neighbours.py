@@ -9,7 +9,7 @@ import numba
 import numpy as np
 import pytest
 
-from rvegen.neighbours import neighbour_pairs, pair_histogram
+from rvegen.neighbours import contact_counts, neighbour_pairs, pair_histogram
 
 
 def brute_pairs(center, box, periodic, cutoff, radius=None):
@@ -89,6 +89,44 @@ def brute_histogram(center, box, periodic, key, n_keys, r_max, dr):
             counts[key[i], key[j], b] += 1
             counts[key[j], key[i], b] += 1
     return counts
+
+
+def counts_from_pairs(center, box, periodic, radius, tolerance):
+    """Coordination as both ends of every touching pair of neighbour_pairs."""
+    slack = float(radius.max()) * tolerance
+    first, second, separation = neighbour_pairs(center, box, periodic, slack, radius=radius)
+    gap = np.sqrt(np.einsum("ij,ij->i", separation, separation)) - radius[first] - radius[second]
+    touching = gap <= tolerance * np.minimum(radius[first], radius[second])
+    n = center.shape[0]
+    return (np.bincount(first[touching], minlength=n)
+            + np.bincount(second[touching], minlength=n))
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_contact_counts_are_both_ends_of_the_touching_pairs(seed):
+    rng = np.random.default_rng(300 + seed)
+    center, box, periodic = random_case(rng)
+    radius = rng.uniform(0.05, 0.8, center.shape[0])  # large spheres in small cells: images
+    tolerance = float(rng.uniform(0.0, 0.6))
+    got = contact_counts(center, box, periodic, radius, tolerance)
+    assert np.array_equal(got, counts_from_pairs(center, box, periodic, radius, tolerance))
+
+
+@pytest.mark.parametrize("width", [4.5, 9.0])
+def test_contact_counts_of_a_deposited_bed(width):
+    """Real contacts (gaps of 1e-15), a cell narrow enough that spheres touch their own images."""
+    from rvegen.scene import parse_scene
+    from rvegen.sequential.deposition import deposit
+
+    scene = parse_scene({"container": {"size": [width, width, 8.0], "periodic": [True, True, False]},
+                         "population": [{"name": "a", "radius": 1.0, "number_fraction": 0.5},
+                                        {"name": "b", "radius": 0.45, "number_fraction": 0.5}],
+                         "packing": {"method": "drop", "seed": 3}})
+    packing, _ = deposit(scene.container, scene.populations, scene.packing)
+    got = contact_counts(packing.center, packing.box, packing.periodic, packing.radius, 1e-6)
+    expected = counts_from_pairs(packing.center, packing.box, packing.periodic, packing.radius, 1e-6)
+    assert expected.mean() > 3.0
+    assert np.array_equal(got, expected)
 
 
 @pytest.mark.parametrize("seed", range(15))
