@@ -19,19 +19,20 @@ from __future__ import annotations
 
 import math
 
-import numba as nb
 import numpy as np
+
+from rvegen.sequential.compiled import leaf
 
 TWO_PI = 2.0 * math.pi
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def travel(phi, phi0, s):
     """Travel angle in ``[0, 2 pi)`` from ``phi0`` to ``phi`` in direction ``s``."""
     return ((phi - phi0) * s) % TWO_PI
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def circle_point(circle, phi, out):
     """Write the point of ``circle`` at angle ``phi`` to ``out``."""
     c, s = math.cos(phi), math.sin(phi)
@@ -40,7 +41,7 @@ def circle_point(circle, phi, out):
         out[i] = circle[i] + rho * (c * circle[3 + i] + s * circle[6 + i])
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def first_entry(A, B, C, phi0, s, psi_min, psi_max):
     """First travel angle in ``(psi_min, psi_max]`` where ``A cos + B sin - C`` turns negative.
 
@@ -65,7 +66,7 @@ def first_entry(A, B, C, phi0, s, psi_min, psi_max):
     return best
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def height_crossing(circle, z_target, phi0, s, psi_min, psi_end):
     """First travel angle in ``[psi_min, psi_end]`` at height ``z_target`` (or ``inf``)."""
     amplitude = circle[9] * circle[8]
@@ -83,7 +84,7 @@ def height_crossing(circle, z_target, phi0, s, psi_min, psi_end):
     return best
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def obstacle_coefficients(circle, center):
     """Coefficients ``A, B, C`` of the contact equation with an obstacle at ``center``.
 
@@ -99,7 +100,7 @@ def obstacle_coefficients(circle, center):
     return A, B, C
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def near_circle(circle, dx, dy, dz, reach):
     """Whether a ball of radius ``reach`` at offset ``(dx, dy, dz)`` from the centre meets the circle.
 
@@ -116,7 +117,7 @@ def near_circle(circle, dx, dy, dz, reach):
     return h2 + (q - circle[9]) ** 2 < reach * reach * (1.0 + 1e-9)
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def arc_bounds(circle, phi0, s, psi_end, margin, lo, hi):
     """Bounding box of the arc ``phi0 .. phi0 + s psi_end``, grown by ``margin``.
 

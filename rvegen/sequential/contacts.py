@@ -24,6 +24,7 @@ import math
 import numba as nb
 import numpy as np
 
+from rvegen.sequential.compiled import leaf
 from rvegen.sequential.grid import grid_query
 
 MAX_CONTACTS = 12
@@ -72,7 +73,7 @@ def find_contacts(p, r, grid, buf, eps, ids, pos, reach, lo, hi):
     return n
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def unit_normals(p, pos, n, out, distance):
     """Unit vectors from the supports ``pos[:n]`` to ``p`` into ``out``, lengths into ``distance``."""
     for k in range(n):
@@ -86,14 +87,14 @@ def unit_normals(p, pos, n, out, distance):
             out[k, i] /= d
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def det3(a, b, c):
     """Determinant of the 3 x 3 matrix with columns ``a``, ``b``, ``c``."""
     return (a[0] * (b[1] * c[2] - b[2] * c[1]) - b[0] * (a[1] * c[2] - a[2] * c[1])
             + c[0] * (a[1] * b[2] - a[2] * b[1]))
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _feasible(normals, n, v, skip_a, skip_b):
     norm = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
     for k in range(n):
@@ -104,7 +105,7 @@ def _feasible(normals, n, v, skip_a, skip_b):
     return True
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _stable_triple(normals, n):
     for i in range(n):
         for j in range(i + 1, n):
@@ -132,7 +133,7 @@ def decide(p, pos, n, v):
     return decide_into(p, pos, n, v, -1, np.empty((n, 3)), np.empty(n))
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def decide_into(p, pos, n, v, need, normals, distance):
     """:func:`decide` among the motions that keep support ``need`` (``-1``: any).
 

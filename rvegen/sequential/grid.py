@@ -30,6 +30,8 @@ import math
 import numba as nb
 import numpy as np
 
+from rvegen.sequential.compiled import leaf
+
 __all__ = ["Grid", "grid_insert", "grid_query", "grid_scan", "grid_layer", "FOUND_COLUMNS"]
 
 #: columns of a registration row: x, y, z, r, next row, sphere code
@@ -91,7 +93,7 @@ def _axis_range(lo: float, hi: float, h: float, n: int, periodic: bool) -> tuple
     return max(i0, 0), min(i1, n - 1)
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def grid_insert(sphere, center, radius, params, shape, head, entries, counters):
     """Register sphere ``sphere`` (centre in the cell, radius) in the grid."""
     half = 0.5 * params[2]
@@ -129,7 +131,7 @@ def grid_query(lo, hi, params, shape, head, entries, counters, stamp, out):
     return grid_scan(lo, hi, z0, z1, 0, params, shape, head, entries, counters[1], stamp, out)
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def grid_layer(z, params, shape):
     """Index of the layer of cells holding height ``z`` (clipped to the grid)."""
     return min(max(int(math.floor(z / params[2])), 0), shape[2] - 1)

@@ -23,13 +23,11 @@ computes the next spheres' drops at once and keeps exactly the same packing, by
 redoing every drop that a sphere kept before it could have changed (each trial
 records its footprint, the boxes it asked the grid about).
 
-Speed: every array handed to a compiled function costs numba two atomic
-reference-count operations per call, and the kernel passes dozens per leg (13 %
-of the deposition's time, measured with ``perf``). Kernels that allocate
-nothing are therefore compiled without reference counting (``_nrt=False``),
-and the grid scans with the loops over their candidates are inlined into
-their callers (``inline="always"``). Neither changes a floating-point
-operation: the packings are the same bit for bit.
+Speed: reference counting took 13 % of the deposition's time (measured with
+``perf``), so kernels that allocate nothing are compiled without it
+(:func:`rvegen.sequential.compiled.leaf`), and the grid scans with the loops
+over their candidates are inlined into their callers (``inline="always"``).
+Neither changes a floating-point operation: the packings are the same bit for bit.
 """
 
 from __future__ import annotations
@@ -49,6 +47,7 @@ from rvegen.sequential.circles import (
     obstacle_coefficients,
     travel,
 )
+from rvegen.sequential.compiled import leaf
 from rvegen.sequential.contacts import (
     APEX,
     CREST,
@@ -120,7 +119,7 @@ def _fall(p, r, grid, buf, ids, n_contacts, lo, hi):
     return best
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _arc_circle(p, support, az, circle):
     """Vertical great circle over one support; returns ``(phi0, s, psi_end, used_az)``.
 
@@ -140,7 +139,7 @@ def _arc_circle(p, support, az, circle):
     return phi0, -1.0, max(phi0, 0.0), used_az
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _ring_circle(p, a, b, v, az, circle):
     """Circle of centres touching two supports; returns ``(phi0, s, psi_end, used_az)``.
 
@@ -175,7 +174,7 @@ def _ring_circle(p, a, b, v, az, circle):
     return phi0, s, travel(-0.5 * math.pi, phi0, s), used_az
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _release_height(p, a, b):
     """Height at which support ``a`` of a two-support roll stops carrying the sphere.
 
@@ -263,7 +262,7 @@ def _path_obstacles(circle, phi0, s, psi_end, p, r, grid, buf, skip_a, skip_b, i
     return obstacles, n
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
     """Travel angle of the first event in closed form; returns ``(psi, is_floor)``.
 
@@ -301,7 +300,7 @@ def _exact_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights):
     return psi, floor
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _entered_contact(circle, phi0, s, psi, obstacles, n_obs):
     """Index into ``ids`` of a sphere touching at the start that the leg ``[0, psi]`` runs into.
 
@@ -353,7 +352,7 @@ def _stepped_event(circle, phi0, s, psi_end, r, obstacles, n_obs, stop_heights, 
             return psi, False
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _solve_small(gram, rhs, n, out):
     """Solve an ``n x n`` (n <= 3) system by Cramer's rule; False when singular."""
     if n == 1:
@@ -375,7 +374,7 @@ def _solve_small(gram, rhs, n, out):
     return True
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _polish(p, pos, reach, n, work):
     """Two Gauss-Newton steps putting ``p`` back at the contact distances of its supports.
 
@@ -397,7 +396,7 @@ def _polish(p, pos, reach, n, work):
                 p[i] -= jac[k, i] * y[k]
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _widen(box, x0, y0, params, xlo, xhi, ylo, yhi, zlo, zhi):
     """Grow a footprint box by a query box, moved to the image nearest the drop point.
 
@@ -418,7 +417,7 @@ def _widen(box, x0, y0, params, xlo, xhi, ylo, yhi, zlo, zhi):
     box[5] = max(box[5], zhi)
 
 
-@nb.njit(cache=True, error_model="numpy", _nrt=False)
+@leaf
 def _meets_footprint(footprint, c, radius, params):
     """Whether a sphere's bounding box meets either box of a footprint, in any periodic image.
 
