@@ -70,6 +70,19 @@ def lanes_row(n_target: int, trials: int) -> dict:
             "same_packing": same}
 
 
+def _targets(rows: list[dict]) -> str:
+    """What the single-lane rows say about the speed targets."""
+    single = {r["n_target"]: r for r in rows if r["trials"] == 1}
+    if 1_000_000 not in single or 10_000 not in single:
+        return ""
+    big, base = single[1_000_000], single[10_000]
+    ratio = big["microseconds_per_sphere"] / base["microseconds_per_sphere"]
+    rate = big["spheres_per_second"]
+    return (f"Here: {rate:,.0f} spheres per second at 10^6 ({'met' if rate >= 1e5 else 'not met'}), "
+            f"a cost per sphere {ratio:.2f} times that at 10^4 "
+            f"({'met' if ratio <= 1.5 else 'not met'}).")
+
+
 def paper_box() -> dict:
     out = {}
     for trials in (1, 4):
@@ -111,10 +124,10 @@ def write_markdown(rows: list[dict], paper: dict, info: dict, lanes: list[dict] 
     lines += ["", f"Shaking with l = 4 costs {ratios} times as much per kept sphere (N = 10^3 "
               "… 10^6): every trial is a full drop, while drawing the sphere, choosing the "
               "lowest trial and inserting it are paid once.", "",
-              "Targets of the issue: the paper's box in under 0.5 s once compiled; 10^6 spheres "
-              "(no shaking) in under 2 minutes; the cost per sphere at 10^6 at most twice that "
-              "at 10^4. Every stage of `rvegen run`, analysis and certificate included, is timed "
-              "below (pipelines/benchmark_stages.py).",
+              "Targets: the paper's box in under 0.5 s once compiled; 10^5 spheres per second at "
+              "10^6 (no shaking), with the cost per sphere within 1.5 times that at 10^4. "
+              + _targets(rows) + " Every stage of `rvegen run`, analysis and certificate "
+              "included, is timed below (pipelines/benchmark_stages.py).",
               ""]
     if lanes:
         lines += ["## Two lanes: speculative deposition", "",

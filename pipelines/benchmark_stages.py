@@ -125,12 +125,18 @@ def write_page(rows: list[dict], info: dict) -> Path:
             f"{m['wall']:.2f} | {m['pack']:.2f} | {m['analyse']:.2f} | {m['check']:.2f} | "
             f"{m['files']:.2f} | {m['n'] / m['pack']:,.0f} | {m['n'] / m['wall']:,.0f} | "
             f"{m['analyse'] / m['pack']:.2f} | {m['peak_mib']:,.0f} | {ratio:.2f} |")
-    lines += ["", "A stage's time in a fresh process includes loading its compiled kernels from "
-              "numba's cache: about 1.3 s for the deposition (the whole pack stage of N = 1,000), "
-              "0.1 s for the analysis and 0.4 s for the certificate (compare the in-process "
-              "times below). That fixed cost is why the cost per sphere against 10^4 is above 1 "
-              "at 10^3 and below 1 at 10^5; the deposition's own cost per sphere, warm, is in the "
-              "table above.", "",
+    small = next((r for r in rows if r["n_target"] == 1_000 and r["trials"] == 1), None)
+    if small is not None:
+        fixed = (f"about {small['median']['pack']:.1f} s for the deposition (the whole pack stage "
+                 f"of N = 1,000), {small['median']['analyse'] - small['threads']['1']['analyse']:.1f} s "
+                 f"for the analysis and {small['median']['check'] - small['threads']['1']['check']:.1f} s "
+                 "for the certificate (against the in-process times below)")
+    else:
+        fixed = "a fixed cost per stage"
+    lines += ["", "A stage's time in a fresh process includes starting it and loading its compiled "
+              f"kernels from numba's cache: {fixed}. That fixed cost is why the cost per sphere "
+              "against 10^4 is above 1 at 10^3 and below 1 at 10^5; the deposition's own cost per "
+              "sphere, warm, is in the table above.", "",
               "Analysis and certificate on the same packing, in one process with the kernels "
               "loaded, with one and two threads (median of up to three repeats):", "",
               "| N | shaking | analyse, 1 thread (s) | analyse, 2 threads (s) | speed-up | "
