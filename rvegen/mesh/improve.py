@@ -57,6 +57,11 @@ _FACES = ((1, 2, 3), (0, 3, 2), (0, 1, 3), (0, 2, 1))  # opposite vertex 0, 1, 2
 _MAX_RING = 10
 _NOWHERE = np.zeros(3)
 _GAIN = 1e-6
+#: the improvement works on the elements below this multiple of the floor: gmsh's meshes
+#: differ in their last digits from one processor to another, and an element that stops
+#: just under the floor on one (SICN 0.0994 in a test cell of tests/mesh/test_interphase.py
+#: on an AMD EPYC, above 0.1 where the test was written) is then raised clear of it
+_AIM = 1.05
 
 
 def sicn(points: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -571,7 +576,7 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
     before = improver.quality[:improver.n]
     report: dict[str, Any] = {"floor": floor, "min_before": float(before.min(initial=1.0)),
                               "below_before": int(np.sum(before < floor))}
-    improver.run(floor)
+    improver.run(floor * _AIM)
     if improver.added:
         first = int(gmsh.model.mesh.getMaxNodeTag()) + 1
         new_tags = np.arange(first, first + len(improver.added), dtype=np.int64)
