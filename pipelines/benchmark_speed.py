@@ -148,9 +148,13 @@ def write_markdown(rows: list[dict], paper: dict, info: dict, lanes: list[dict] 
                 f"{row['speed_up']:.2f} | {100 * row['redone_fraction']:.1f} % | "
                 f"{'yes' if row['same_packing'] else 'NO'} |")
         if scaling:
+            best = max(row["speed_up"] for row in lanes)
             lines += ["", f"For scale: a loop of pure arithmetic (no memory traffic) runs "
                       f"{scaling:.2f} times as fast on two threads as on one on this machine, "
-                      "the ceiling for any two-lane speed-up here."]
+                      "the ceiling for work bound by arithmetic. Work that waits on memory, "
+                      "as a drop on a bed too large for the cache does, can gain more while "
+                      "the other thread computes"
+                      + (f" (here up to {best:.2f})." if best > scaling else ".")]
         lines.append("")
     path = DOCS / "benchmarks.md"
     stages = kept_section(path, "stages")  # written by pipelines/benchmark_stages.py
