@@ -29,7 +29,24 @@ TWO_PI = 2.0 * math.pi
 @leaf
 def travel(phi, phi0, s):
     """Travel angle in ``[0, 2 pi)`` from ``phi0`` to ``phi`` in direction ``s``."""
-    return ((phi - phi0) * s) % TWO_PI
+    return positive_mod((phi - phi0) * s, TWO_PI)
+
+
+@leaf
+def positive_mod(x, period):
+    """``x % period`` for ``period > 0``, Python's float remainder, mostly without ``fmod``.
+
+    Within one period below or above ``[0, period)`` the remainder is ``x`` or
+    ``x + period`` (``fmod`` is exact, and the sign correction is that one
+    addition), so those are returned directly; zero and everything else go
+    through ``%`` (a ``-0.0`` comes out ``+0.0`` either way). The values are the
+    remainder's, bit for bit; ``fmod`` took 4 % of the deposition's time.
+    """
+    if 0.0 < x < period:
+        return x
+    if -period < x < 0.0:
+        return x + period
+    return x % period
 
 
 @leaf

@@ -45,6 +45,7 @@ from rvegen.sequential.circles import (
     height_crossing,
     near_circle,
     obstacle_coefficients,
+    positive_mod,
     travel,
 )
 from rvegen.sequential.compiled import leaf
@@ -560,8 +561,8 @@ def drop_with(x, y, r, az, z_start, grid, buf, step, max_events, eps, out, count
         circle_point(circle, phi0 + s * psi, p)
         if floor:
             p[2] = r
-        p[0] = p[0] % params[3]
-        p[1] = p[1] % params[4]
+        p[0] = positive_mod(p[0], params[3])
+        p[1] = positive_mod(p[1], params[4])
         if floor:
             out[:] = p
             return FLOOR_REST

@@ -72,3 +72,19 @@ def test_height_crossing_on_vertical_circle():
     assert psi == pytest.approx(np.pi / 2 - np.arcsin(0.5))
     assert math.isinf(height_crossing(circle, 8.0, np.pi / 2, -1.0, 0.0, np.pi))
     assert math.isinf(height_crossing(circle, 6.0, np.pi / 2, -1.0, 0.0, 0.1))
+
+
+def test_positive_mod_is_pythons_float_remainder_bit_for_bit():
+    """The kernel's remainder takes shortcuts near [0, period); every value, sign of zero
+    included, must be Python's ``%``."""
+    from rvegen.sequential.circles import positive_mod
+
+    rng = np.random.default_rng(11)
+    for period in (2.0 * math.pi, 1.0, 37.25, 1e-3):
+        tiny = math.ulp(period)
+        values = [0.0, -0.0, period, -period, tiny, -tiny, period - tiny, -period + tiny,
+                  -1e-300, 1e-300, 3.5 * period, -7.25 * period, 1e6 * period, -1e-17]
+        values += list(rng.uniform(-3.0 * period, 3.0 * period, 2000))
+        for x in values:
+            got, expected = positive_mod(float(x), period), float(x) % period
+            assert got == expected and math.copysign(1.0, got) == math.copysign(1.0, expected), x
