@@ -123,11 +123,15 @@ def contacts(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     return np.stack([first[order], second[order]], axis=1)
 
 
-def _touching(packing: Packing, tolerance: float) -> tuple[IntArray, IntArray]:
-    """The pairs of :func:`contacts`, unordered."""
-    _require_spheres(packing, "contacts")
+def _check_contact_inputs(packing: Packing, tolerance: float, what: str) -> None:
+    _require_spheres(packing, what)
     if tolerance < 0:
         raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
+
+
+def _touching(packing: Packing, tolerance: float) -> tuple[IntArray, IntArray]:
+    """The pairs of :func:`contacts`, unordered."""
+    _check_contact_inputs(packing, tolerance, "contacts")
     radius = packing.radius
     slack = float(radius.max(initial=0.0)) * tolerance  # at least each pair's own tolerance
     first, second, separation = neighbour_pairs(
@@ -145,9 +149,7 @@ def coordination_numbers(packing: Packing, tolerance: float = 1e-6) -> IntArray:
     The coordination number of Zhou, Zhang & Chen (2009): the number of
     spheres in contact with a given sphere, with contacts as in :func:`contacts`.
     """
-    _require_spheres(packing, "coordination_numbers")
-    if tolerance < 0:
-        raise ValueError(f"contact tolerance must not be negative, got {tolerance}")
+    _check_contact_inputs(packing, tolerance, "coordination_numbers")
     return contact_counts(packing.center, packing.box, packing.periodic, packing.radius, tolerance)
 
 

@@ -109,16 +109,16 @@ def contact_counts(center: FloatArray, box: FloatArray, periodic: NDArray[np.boo
     center = np.ascontiguousarray(np.asarray(center, dtype=np.float64).reshape(-1, 3))
     box, periodic = np.asarray(box, dtype=np.float64), np.asarray(periodic, dtype=bool)
     n = center.shape[0]
-    grow = np.ascontiguousarray(radius, dtype=np.float64)
-    slack = float(grow.max(initial=0.0)) * float(tolerance)
-    reach = slack + 2.0 * float(grow.max(initial=0.0))
     if n == 0:
         return np.zeros(0, dtype=np.int64)
+    r_max = float(np.max(radius))
+    slack = r_max * float(tolerance)
+    reach = slack + 2.0 * r_max
     cells = cell_list(center, box, periodic, reach, PAIR_SPLIT)
-    grow = np.ascontiguousarray(grow[cells[1]])
+    grow = np.ascontiguousarray(np.asarray(radius, dtype=np.float64)[cells[1]])
     capacity = _run_capacity(reach, cells[3], cells[4], cells[6])
-    counts = _contact_pass(*cells, grow, slack, float(grow.max(initial=0.0)),  # type: ignore[call-arg]
-                           float(tolerance), capacity, _chunks(n))
+    counts = _contact_pass(*cells, grow, slack, r_max, float(tolerance),  # type: ignore[call-arg]
+                           capacity, _chunks(n))
     out = np.empty(n, dtype=np.int64)
     out[cells[1]] = counts
     return out
@@ -191,14 +191,14 @@ def cell_list(center: FloatArray, box: FloatArray, periodic: NDArray[np.bool_], 
     shape = np.where(periodic, shape, np.floor(extent / width).astype(np.int64) + 1)
     index = np.minimum((coords / width).astype(np.int64), shape - 1)
     flat = (index[:, 0] * shape[1] + index[:, 1]) * shape[2] + index[:, 2]
-    order, cell_start = _counting_sort(flat, int(np.prod(shape)))
+    order, cell_start = counting_sort(flat, int(np.prod(shape)))
     return (np.ascontiguousarray(coords[order]), order, cell_start, shape.astype(np.int64),
             width.astype(np.float64), np.asarray(size, dtype=np.float64),
             np.asarray(periodic, dtype=np.bool_))
 
 
 @nb.njit(cache=True)
-def _counting_sort(flat, n_cells):
+def counting_sort(flat, n_cells):
     """Rows in cell order, stable (as ``argsort(kind="stable")``), and where each cell starts."""
     start = np.zeros(n_cells + 1, dtype=np.int64)
     for cell in flat:

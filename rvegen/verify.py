@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from scipy.optimize import nnls
 
 from rvegen.errors import InputError
-from rvegen.neighbours import neighbour_pairs
+from rvegen.neighbours import counting_sort, neighbour_pairs
 from rvegen.packing import ELLIPSOID, SPHERE, TRUNCATED_CONE, Packing
 
 __all__ = ["Certificate", "certify", "certify_spheres", "certify_bodies", "close_pairs", "pair_images",
@@ -271,16 +271,10 @@ def _check_stable(
 def _group_by_sphere(sphere: IntArray, rows: FloatArray, n: int) -> tuple[IntArray, FloatArray]:
     """Rows grouped by their sphere (a counting sort, stable): ``rows[start[k]:start[k + 1]]``
     are sphere ``k``'s."""
-    start = np.zeros(n + 1, dtype=np.int64)
-    for k in sphere:
-        start[k + 1] += 1
-    for k in range(n):
-        start[k + 1] += start[k]
-    fill = start[:-1].copy()
+    order, start = counting_sort(sphere, n)
     out = np.empty_like(rows)
-    for m in range(sphere.size):
-        out[fill[sphere[m]]] = rows[m]
-        fill[sphere[m]] += 1
+    for m in range(order.size):
+        out[m] = rows[order[m]]
     return start, out
 
 
