@@ -186,16 +186,17 @@ def _curves_near_planes(gmsh: Any, surfaces: list[int], boxes: NDArray, curves: 
         normal = np.asarray(gmsh.model.getNormal(surface, [0.0, 0.0]), float)[:3]
         normal /= np.linalg.norm(normal)
         offset = float(normal @ (0.5 * (lo + hi)))
-        distance = np.full(len(xyz), np.inf)
-        distance[near] = np.abs(xyz[near] @ normal - offset)
-        close = near[(distance[near] < reach) & (distance[near] > 1e-9 * reach)]
-        best: dict[int, int] = {}
-        for i in close:
+        apart = np.abs(xyz[near] @ normal - offset)  # the samples near the face only
+        keep = (apart < reach) & (apart > 1e-9 * reach)
+        close, apart = near[keep], apart[keep]
+        best: dict[int, int] = {}  # curve -> its closest sample, as an index into ``close``
+        for m, i in enumerate(close):
             c = int(tags[i])
             if ends[c] & corners[surface]:
                 continue  # they meet at a vertex
-            if c not in best or distance[i] < distance[best[c]]:
-                best[c] = int(i)
+            if c not in best or apart[m] < apart[best[c]]:
+                best[c] = m
+        best = {c: int(close[m]) for c, m in best.items()}
         for c, i in best.items():
             lo_c, hi_c = bounds[c]
             t, step = float(params[i]), float(steps[i])
@@ -293,15 +294,21 @@ def small_features(gmsh: Any, size: float, share: float = FEATURE_SHARE
             up = {int(t) for t in gmsh.model.getAdjacencies(1, c)[0]}
             for v in ends[c]:
                 touching.setdefault(v, set()).update(up)
-        corners = {v for c in curves if len(ends[c]) == 2 for v in ends[c]}
+        corners = sorted({v for c in curves if len(ends[c]) == 2 for v in ends[c]})
         candidates: dict[int, list[int]] = {}  # surface index -> vertices near its box
-        for v, p in vertex.items():
-            if v not in corners:
-                continue  # a closed curve's own vertex: the curve is smooth there
-            inside = np.all((boxes[:, :3] - reach <= p) & (p <= boxes[:, 3:] + reach), axis=1)
-            for index in np.flatnonzero(inside):
-                if surfaces[index] not in touching.get(v, ()):
-                    candidates.setdefault(int(index), []).append(v)
+        if corners:  # (a closed curve's own vertex is not one: the curve is smooth there)
+            at = np.array([vertex[v] for v in corners])
+            lo, hi = boxes[:, :3] - reach, boxes[:, 3:] + reach
+            # the vertices in each padded box, through a tree of the vertices (a scan of
+            # every box per vertex cost 18 s on a 2,764-sphere neck bed)
+            found = cKDTree(at).query_ball_point(0.5 * (lo + hi),
+                                                 0.5 * np.linalg.norm(hi - lo, axis=1))
+            for index, near in enumerate(found):
+                for m in sorted(near):
+                    v = corners[m]
+                    if (np.all(lo[index] <= at[m]) and np.all(at[m] <= hi[index])
+                            and surfaces[index] not in touching.get(v, ())):
+                        candidates.setdefault(index, []).append(v)
         for slot, listed in candidates.items():
             surface = surfaces[slot]
             at = np.array([vertex[v] for v in listed])
@@ -382,5 +389,6 @@ def feature_fields(gmsh: Any, size: float,
         fields.append(ramp_field(gmsh, distance, least, FEATURE_GRADING, size)
                       if point[members][0] else
                       size_field(gmsh, distance, f"{least!r} + {CLOSE_SIZE / lens!r} * D * D"))
+    gmsh.model.occ.synchronize()  # the fields' points, once
     report["periodic_copies"] = copies
     return fields, float(sizes.min()), report

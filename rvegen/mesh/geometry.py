@@ -252,8 +252,10 @@ def _particle_solids(gmsh: Any, prepared: Prepared) -> tuple[list[tuple[int, int
                 if len(shifts) == 1 and not np.any(shifts[0]) and _inside(lo, hi, prepared.box):
                     made += list(zip(solids, codes))
                 else:
-                    for tag, which in _periodic_pieces(occ, solids, shifts, prepared.box,
-                                                       bodies.periodic):
+                    pieces = (_periodic_pieces(occ, solids, lo, hi, prepared.box, bodies.periodic)
+                              if bodies.kind[k] == SPHERE else
+                              _pieces_by_cells(occ, solids, shifts, prepared.box, bodies.periodic))
+                    for tag, which in pieces:
                         made.append((tag, codes[which]))
             occ.synchronize()
             boxes = _bounding_boxes(gmsh, [t for t, _ in made])
@@ -310,9 +312,24 @@ def _inside(lo: NDArray, hi: NDArray, box: NDArray) -> bool:
     return bool(np.all(lo > box[0]) and np.all(hi < box[1]))
 
 
-def _periodic_pieces(occ: Any, bases: list[int], shifts: list[NDArray], box: NDArray,
+def _splitting_face(occ: Any, axis: int, at: float, lo: NDArray, hi: NDArray) -> int:
+    """A rectangle in the plane ``x[axis] = at`` that covers ``[lo, hi]`` in the other two
+    axes, built from its corners: a rotated rectangle would be a located shape, which
+    OpenCASCADE's booleans handle more slowly."""
+    u, v = [a for a in range(3) if a != axis]
+    corners = []
+    for cu, cv in ((lo[u], lo[v]), (hi[u], lo[v]), (hi[u], hi[v]), (lo[u], hi[v])):
+        point = np.empty(3)
+        point[axis], point[u], point[v] = at, cu, cv
+        corners.append(occ.addPoint(*(float(c) for c in point)))
+    lines = [occ.addLine(corners[k], corners[(k + 1) % 4]) for k in range(4)]
+    return occ.addPlaneSurface([occ.addCurveLoop(lines)])
+
+
+def _pieces_by_cells(occ: Any, bases: list[int], shifts: list[NDArray], box: NDArray,
                      periodic: NDArray) -> list[tuple[int, int]]:
-    """Split bodies on the periodic planes once, and move each piece into the box.
+    """Split bodies on the periodic planes once, and move each piece into the box (the
+    way for bodies other than spheres; :func:`_periodic_pieces` says why).
 
     The bodies (an inclusion and its interphase, which share a face) are
     fragmented together with the periodic cells they reach (the box moved by
@@ -345,6 +362,81 @@ def _periodic_pieces(occ: Any, bases: list[int], shifts: list[NDArray], box: NDA
         if np.any(shifts[cell]):
             occ.translate([(3, tag)], *(float(v) for v in shifts[cell]))
         out.append((tag, which))
+    return out
+
+
+def _periodic_pieces(occ: Any, bases: list[int], lo: NDArray, hi: NDArray, box: NDArray,
+                     periodic: NDArray) -> list[tuple[int, int]]:
+    """Split bodies on the box's planes once, and move each piece into the box.
+
+    The bodies (an inclusion and its interphase, which share a face) are
+    fragmented together with every plane of the periodic lattice, and every
+    closed face of the box, that crosses ``[lo, hi]`` (their reach), so the
+    pieces on either side of a plane share one cut face, computed once. Each
+    piece then moves by the period that brings it into the box; a piece beyond
+    a closed face is dropped. The face where a body leaves the box and the face
+    where its image enters are thus the same face moved by one period. (Cutting
+    a body and, separately, its translated copy computes the cut curve twice:
+    for an ellipsoid, a B-spline, OpenCASCADE gave faces up to 10 % apart in
+    area, which no periodic matching can pair.) The planes are rectangles just
+    larger than the reach: fragmenting with the periodic cells as boxes
+    (:func:`_pieces_by_cells`) costs 2.4 x as much (51 against 21 ms for a
+    necked sphere crossing one or two planes). Spheres only: a B-spline
+    ellipsoid split by a face came out 1.3 % smaller than split by the cells
+    (robustness seed 13), so other bodies keep the cells. Returns ``(tag, index
+    of its body in bases)`` for every piece.
+    """
+    size = box[1] - box[0]
+    pad = 1e-3 * float(np.max(hi - lo))
+    faces = []
+    for axis in range(3):
+        if periodic[axis]:
+            first = int(np.floor((lo[axis] - box[0, axis]) / size[axis])) + 1
+            last = int(np.ceil((hi[axis] - box[0, axis]) / size[axis])) - 1
+            planes = [box[0, axis] + m * size[axis] for m in range(first, last + 1)]
+        else:
+            planes = [float(box[side, axis]) for side in (0, 1)]
+        for at in planes:
+            if lo[axis] < at < hi[axis]:
+                faces.append((2, _splitting_face(occ, axis, at, lo - pad, hi + pad)))
+    children: list[list[tuple[int, int]]] = []
+    if faces:
+        _, children = occ.fragment([(3, b) for b in bases], faces)
+        pieces = [(tag, which) for which, child in enumerate(children[:len(bases)])
+                  for dim, tag in child if dim == 3]
+    else:  # no plane crosses the reach: the bodies are whole, moved or dropped
+        pieces = [(tag, which) for which, tag in enumerate(bases)]
+    out, shifts, outside = [], [], []
+    for tag, which in pieces:
+        # a piece lies on one side of every plane, and so does its centre of mass (not the
+        # centre of its bounding box: OpenCASCADE bounds a piece of a sphere by the whole
+        # sphere's box)
+        centre = np.asarray(occ.getCenterOfMass(3, tag), float)
+        shift = np.zeros(3)
+        beyond = False
+        for axis in range(3):
+            if periodic[axis]:
+                shift[axis] = -np.floor((centre[axis] - box[0, axis]) / size[axis]) * size[axis]
+            elif not box[0, axis] <= centre[axis] <= box[1, axis]:
+                beyond = True  # beyond a closed face: nothing of it is in the box
+        if beyond:
+            outside.append((3, tag))
+        else:
+            out.append((tag, which))
+            shifts.append(shift)
+    if outside:
+        occ.remove(outside, recursive=True)
+    kept: set[int] = set()  # the faces of the pieces kept, the shared cut faces among them
+    for tag, _ in out:
+        for loop in occ.getSurfaceLoops(tag)[1]:
+            kept.update(int(f) for f in loop)
+    free = sorted({tag for child in children[len(bases):] for dim, tag in child
+                   if dim == 2 and tag not in kept})
+    if free:  # what the planes left outside the bodies
+        occ.remove([(2, t) for t in free], recursive=True)
+    for (tag, _), shift in zip(out, shifts):
+        if np.any(shift):
+            occ.translate([(3, tag)], *(float(v) for v in shift))
     return out
 
 

@@ -94,7 +94,11 @@ def point_distance(gmsh: Any, centres: NDArray, reach: float,
                    cell: tuple[NDArray, NDArray] | None = None) -> tuple[int, int]:
     """A Distance field to free model points at ``centres`` (not part of the mesh) and, with
     ``cell`` (the box and its periodic axes), at the periodic images of those whose sizes
-    reach ``reach`` across a periodic face; returns the field and the images added."""
+    reach ``reach`` across a periodic face; returns the field and the images added.
+
+    The points are added to OpenCASCADE only: the caller synchronises once after its
+    last field (a synchronisation scans the whole model: 20 of them, one per field,
+    took 7 s of a 654-sphere neck bed's 71 s of geometry and sizing)."""
     points, copies = [], 0
     for centre in centres:
         shifts = [np.zeros(3)]
@@ -104,7 +108,6 @@ def point_distance(gmsh: Any, centres: NDArray, reach: float,
         copies += len(shifts) - 1
         for shift in shifts:
             points.append(gmsh.model.occ.addPoint(*(float(v) for v in centre + shift)))
-    gmsh.model.occ.synchronize()
     distance = gmsh.model.mesh.field.add("Distance")
     gmsh.model.mesh.field.setNumbers(distance, "PointsList", points)
     return distance, copies
@@ -225,6 +228,7 @@ def _gap_fields(gmsh: Any, prepared: Prepared, size: float, factor: float,
         finest = min(finest, s_min)
         fields.append(size_field(gmsh, distance,
                                   f"{lens * factor!r} * ({g!r} + D * D / {r!r})"))
+    gmsh.model.occ.synchronize()  # the fields' points, once
     return fields, finest
 
 
