@@ -272,7 +272,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
                         ("convex_surfaces",
                          lambda: flipped.update(convex_surfaces(gmsh, model, prepared))),
-                        ("mesh_3d", lambda: gmsh.model.mesh.generate(3)),
+                        ("mesh_3d", lambda: _generate_volumes(gmsh, prepared)),
                         ("optimize", lambda: _optimize(gmsh, spec)),
                         ("improve", lambda: improved.update(
                             improve_gmsh_mesh(gmsh, spec.quality_floor)
@@ -492,6 +492,30 @@ def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
     if retry:
         gmsh.model.mesh.clear()
     return retry
+
+
+#: values of ``Mesh.MeshSizeExtendFromBoundary`` that extend sizes into the volumes
+_EXTEND_INTO_VOLUMES = (1.0, 2.0, -3.0)
+
+
+def _generate_volumes(gmsh: Any, prepared: Prepared) -> None:
+    """The volume mesh, its sizes extended from the surface mesh.
+
+    The fields of the small features and of the gaps sit at curves, vertices and
+    contacts of the boundary, where they have already sized the surface mesh; with
+    sizes extended from the boundary into the volumes they bind nowhere else, but
+    the volume mesher still evaluates every field at every point it tries (the
+    fields took half of the volume meshing of a 654-sphere neck bed). So unless an
+    interphase's fields size the inside of its shells, the volumes are meshed
+    without the background field: 654 spheres with necks, 11.6 s -> 5.9 s for
+    1,057,262 -> 1,057,109 elements and the same worst element; with gaps 7.3 s
+    -> 5.2 s for 466,125 -> 466,150 elements, the same worst element
+    (docs/meshing_benchmarks.md).
+    """
+    extends = gmsh.option.getNumber("Mesh.MeshSizeExtendFromBoundary") in _EXTEND_INTO_VOLUMES
+    if extends and not prepared.shells:
+        gmsh.model.mesh.field.setAsBackgroundMesh(0)  # no field has tag 0: none
+    gmsh.model.mesh.generate(3)
 
 
 def _optimize(gmsh: Any, spec: MeshSpec) -> None:
