@@ -281,15 +281,21 @@ def write_markdown(data: dict) -> Path:
               "seconds are the mesh stage, the certificate is timed apart. Targets: the "
               "paper's bed (about 2,800 spheres) with necks in under 5 minutes, 10,000 "
               "spheres with gaps in under 20 minutes and 16 GiB.", "",
-              "| spheres | contacts | cell | elements | seconds | geometry | 2-D | 3-D | "
-              "certificate s | certified | peak memory (MiB) | SICN min / median |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "The stages add up to the seconds: *features* is the small-feature search, "
+              "*rest* the convex surfaces, gmsh's optimiser, the local improvement, the "
+              "extraction and the quality statistics.", "",
+              "| spheres | contacts | cell | elements | seconds | geometry | features | 2-D | "
+              "3-D | rest | certificate s | certified | peak memory (MiB) | SICN min / median |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for row in data["scaling"]:
         t, q = row["timings"], row["quality"]["minSICN"]
+        rest = row["seconds"] - sum(t.get(k, 0.0) for k in ("geometry", "features", "mesh_2d",
+                                                             "mesh_3d"))
         lines.append(f"| {row['n']} | {row.get('contacts', 'gap')} | {row['width']:g} × "
                      f"{row['width']:g} × {row['height']:g} | "
                      f"{row['n_elements']:,} | {row['seconds']:.1f} | {t['geometry']:.1f} | "
-                     f"{t['mesh_2d']:.1f} | {t['mesh_3d']:.1f} | "
+                     f"{t.get('features', 0.0):.1f} | {t['mesh_2d']:.1f} | {t['mesh_3d']:.1f} | "
+                     f"{rest:.1f} | "
                      f"{row.get('certificate_seconds', float('nan')):.1f} | "
                      f"{row.get('certified', '—')} | {row['peak_mib']:.0f} | "
                      f"{q['min']:.3f} / {q['median']:.3f} |")
