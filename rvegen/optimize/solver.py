@@ -471,14 +471,14 @@ def _windows(layout: Layout, cut: float) -> list[NDArray[np.bool_]]:
 
 def _relax(bodies: Bodies, layout: Layout, free: NDArray[np.bool_], opts: Options, delta: float,
            gap: float, safety: float, eps: float, deadline: float,
-           stop: _Stop) -> tuple[Layout, float | None]:
+           stop: _Stop) -> tuple[Layout, float | None, int]:
     """A clearance round (``model.ClearanceRound``) of the ``free`` bodies at a fixed cell.
 
     Only free bodies move, at most ``delta / (2 sqrt 3)`` per coordinate, and only pairs
     within ``delta + gap`` with a free body get planes: as in :func:`_solve_round`, no other
     pair can come within the gap, and with the cell fixed no image moves. Returns the new
     layout and the clearance opened, or the layout and None when IPOPT's point is not
-    feasible.
+    feasible, and IPOPT's iterations.
     """
     periodic = np.asarray(opts.periodic, dtype=bool)
     layout, _, pairs, shifts, normals, offsets = _round_inputs(bodies, layout, {}, opts, delta, gap, eps, free)
@@ -487,12 +487,12 @@ def _relax(bodies: Bodies, layout: Layout, free: NDArray[np.bool_], opts: Option
     rnd = ClearanceRound(bodies, opts.container, base, layout.centers, layout.rotations, layout.box,
                          pairs, normals, offsets, gap + safety, move, opts.max_turn if opts.rotate else 0.0,
                          eps, periodic=periodic, shifts=shifts, free=free, t_max=move)
-    x, info, _ = _ipopt(rnd, opts, safety, deadline, stop)
+    x, info, nlp = _ipopt(rnd, opts, safety, deadline, stop)
     ok, _ = _feasible(rnd, x, info, safety)
     if not ok:
-        return layout, None
+        return layout, None, nlp.iterations
     centers, rot, _, _, _ = rnd.unpack(x)
-    return Layout(centers, rot, layout.box), float(x[rnd.t_index])
+    return Layout(centers, rot, layout.box), float(x[rnd.t_index]), nlp.iterations
 
 
 def _grow_room(bodies: Bodies, layout: Layout, opts: Options, delta: float, gap: float, safety: float,
@@ -508,8 +508,14 @@ def _grow_room(bodies: Bodies, layout: Layout, opts: Options, delta: float, gap:
     cut = 2.0 * float(bodies.radius.max()) + delta + gap
     scale = float(np.median(bodies.radius))
     info.setdefault("sweeps", 0)
+    info.setdefault("sweep_seconds", [])
+    info.setdefault("window_rounds", 0)
+    info.setdefault("window_iterations", 0)
+    info.setdefault("compress_seconds", 0.0)
     for _ in range(opts.max_rounds):
+        began = time.perf_counter()
         layout, factor = _compress(bodies, layout, opts, delta, gap, safety, eps, min_volume)
+        info["compress_seconds"] += time.perf_counter() - began
         if layout.volume <= min_volume * (1.0 + 1e-6) or time.perf_counter() >= deadline or stop.requested:
             break
         opened = 0.0
@@ -517,11 +523,15 @@ def _grow_room(bodies: Bodies, layout: Layout, opts: Options, delta: float, gap:
         for free in windows:
             if time.perf_counter() >= deadline or stop.requested:
                 break
-            new, clearance = _relax(bodies, layout, free, opts, delta, gap, safety, eps, deadline, stop)
+            new, clearance, iterations = _relax(bodies, layout, free, opts, delta, gap, safety, eps,
+                                                deadline, stop)
+            info["window_rounds"] += 1
+            info["window_iterations"] += iterations
             if clearance is not None:
                 layout, opened = new, max(opened, clearance)
         info["sweeps"] += 1
         info["windows"] = len(windows)
+        info["sweep_seconds"].append(time.perf_counter() - began)
         if opened < 1e-6 * scale and factor > 1.0 - 1e-4:
             break  # neither the compression nor the windows gain: leave it to the rounds
     return layout

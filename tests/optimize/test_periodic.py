@@ -299,6 +299,8 @@ def test_windows_split_the_cell_and_a_target_is_reached_through_them(monkeypatch
     assert result.status == "target reached"
     info = result.starts[0]
     assert info["sweeps"] >= 1 and info["windows"] > 1
+    assert len(info["sweep_seconds"]) == info["sweeps"] and info["window_rounds"] >= info["windows"]
+    assert info["window_iterations"] >= info["window_rounds"] and info["compress_seconds"] >= 0.0
     fraction = count * 4.0 / 3.0 * math.pi / float(np.prod(packing.size))
     assert 0.4 * (1 - 1e-6) <= fraction <= 0.4
     c = packing.center
