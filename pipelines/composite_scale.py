@@ -127,24 +127,26 @@ def page(data: dict) -> str:
              + (f", cut at {data['round_limit']:g} s" if data.get("round_limit") else "") + ". Every packing "
              "is certified.",
              "",
-             "| bodies | status | fraction | seconds | sweeps | windows | s / sweep | s / window | iterations / window "
-             "| compressions (s) | peak (MiB) | whole-cell round (s) | its iterations | its pairs |",
+             "| bodies | status | fraction | seconds | sweeps | windows | s / sweep | s / window "
+             "| iterations / window | compressions (s) | peak (MiB) | whole-cell round (s) "
+             "| its iterations | its pairs |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         w = r["window_rounds"] or 1
         window_s = (r["seconds"] - r["compress_seconds"]) / w
         whole = f"{r['round_seconds']:.1f}" + (" (cut)" if r.get("round_cut") else "")
-        lines.append(f"| {r['n']:,} | {r['status']} | {r['fraction']:.4f} | {r['seconds']:.1f} | {r['sweeps']} | "
-                     f"{r['windows']} | {per_sweep(r):.1f} | {window_s:.2f} | {r['window_iterations'] / w:.1f} | "
-                     f"{r['compress_seconds']:.1f} | {r['peak_mib']:.0f} | {whole} | {r['round_iterations']} | "
-                     f"{r['round_pairs']:,} |")
+        lines.append(f"| {r['n']:,} | {r['status']} | {r['fraction']:.4f} | {r['seconds']:.1f} | "
+                     f"{r['sweeps']} | {r['windows']} | {per_sweep(r):.1f} | {window_s:.2f} | "
+                     f"{r['window_iterations'] / w:.1f} | {r['compress_seconds']:.1f} | "
+                     f"{r['peak_mib']:.0f} | {whole} | {r['round_iterations']} | {r['round_pairs']:,} |")
     lines.append("")
     if len(rows) >= 2:
         slope = _fit(rows, per_sweep)
         first, last = rows[0]["n"], rows[-1]["n"]
         nlogn = math.log((last * math.log(last)) / (first * math.log(first))) / math.log(last / first)
         uncut = [r for r in rows if not r.get("round_cut")]
-        whole = f", one whole-cell round as n^{_fit(uncut, lambda r: r['round_seconds']):.2f}" if len(uncut) >= 2 else ""
+        whole = (f", one whole-cell round as n^{_fit(uncut, lambda r: r['round_seconds']):.2f}"
+                 if len(uncut) >= 2 else "")
         lines.append(f"Fitted over n = {first:,} … {last:,}: the seconds of a sweep grow as n^{slope:.2f} "
                      f"(n log n over the same sizes is n^{nlogn:.2f}){whole}.")
         lines.append("")

@@ -9,7 +9,9 @@ file that holds only an ``$Elements`` section, naming existing entities and
 nodes, is read by ``gmsh.merge`` with one cache for all of them; its elements
 are added to those entities, whose old elements are removed first
 (``removeElements`` is cheap). The reader does not refresh the model's node and
-element caches, so they are rebuilt once after it.
+element caches, so they are rebuilt once after it. The file is binary: written as
+text, formatting its rows took 2.2 s for the 636,850 triangles of 200 spheres,
+against 0.37 s for the whole replacement now.
 """
 
 from __future__ import annotations
@@ -54,13 +56,19 @@ def replace_elements(gmsh: Any, dim: int, element_type: int,
     every = np.concatenate([tags for _, tags, _ in numbered])
     handle, path = tempfile.mkstemp(prefix="rvegen-elements-", suffix=".msh")
     try:
-        with os.fdopen(handle, "w") as out:
-            out.write("$MeshFormat\n4.1 0 8\n$EndMeshFormat\n$Elements\n")
-            out.write(f"{len(numbered)} {len(every)} {int(every.min())} {int(every.max())}\n")
+        # binary MSH 4.1 (native byte order, as the integer 1 after the header says):
+        # formatting the element rows as text took most of the time of a replacement
+        with os.fdopen(handle, "wb") as out:
+            out.write(b"$MeshFormat\n4.1 1 8\n")
+            out.write(np.array([1], dtype=np.intc).tobytes())
+            out.write(b"\n$EndMeshFormat\n$Elements\n")
+            out.write(np.array([len(numbered), len(every), int(every.min()), int(every.max())],
+                               dtype=np.uint64).tobytes())
             for entity, tags, nodes in numbered:
-                out.write(f"{dim} {entity} {element_type} {len(tags)}\n")
-                np.savetxt(out, np.c_[tags, nodes], fmt="%d")
-            out.write("$EndElements\n")
+                out.write(np.array([dim, entity, element_type], dtype=np.intc).tobytes())
+                out.write(np.array([len(tags)], dtype=np.uint64).tobytes())
+                out.write(np.ascontiguousarray(np.c_[tags, nodes], dtype=np.uint64).tobytes())
+            out.write(b"\n$EndElements\n")
         gmsh.merge(path)
     finally:
         os.remove(path)
