@@ -304,6 +304,7 @@ def _changes(effects: dict[str, Any]) -> str:
     words = []
     for key, label in (("shrunk_for_faces", "shrunk"), ("shrunk_for_contacts", "opened"),
                        ("necks_resized_for_faces", "necks resized"),
+                       ("necks_widened", "necks widened"),
                        ("windows_tried", "periodic windows retried")):
         if effects.get(key):
             words.append(f"{len(effects[key])} {label}")

@@ -3,8 +3,10 @@
 Checks, each separate from the mesher's own bookkeeping:
 
 - ``positive_volumes``: no inverted or zero-volume tetrahedron (signed volume
-  of the corner tetrahedron; for quadratic elements also ``det J > 0`` at the
-  corners, the edge midpoints and the five points of a degree-3 rule);
+  of the corner tetrahedron above ``FLAT_VOLUME`` times its longest edge cubed,
+  so that one flat to rounding counts as flat; for quadratic elements also
+  ``det J > 0`` at the corners, the edge midpoints and the five points of a
+  degree-3 rule);
 - ``box_volume``: the elements fill the box exactly (flat faces, so to
   rounding), which rules out holes and overlaps;
 - ``conformity``: every element face is shared by exactly two elements, or
@@ -120,6 +122,20 @@ def _volume_cells(mesh: Any, names: list[str] | None = None
     return cells, data
 
 
+#: a corner tetrahedron whose volume is at most this times its longest edge cubed is flat:
+#: rounding leaves 1e-15 on one whose four nodes lie in one plane, and no solver can invert it
+FLAT_VOLUME = 1e-12
+
+
+def _flat(points: NDArray[np.float64], corner: NDArray[np.int64]) -> NDArray[np.bool_]:
+    """Corner tetrahedra that are inverted or flat (see :data:`FLAT_VOLUME`)."""
+    p = points[corner]
+    longest = np.zeros(len(corner))
+    for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)):
+        longest = np.maximum(longest, np.einsum("ij,ij->i", p[:, i] - p[:, j], p[:, i] - p[:, j]))
+    return tetra_volumes(points, corner) <= FLAT_VOLUME * longest**1.5
+
+
 def tetra_volumes(points: NDArray[np.float64], cells: NDArray[np.int64]) -> NDArray[np.float64]:
     """Signed volumes of the (corner) tetrahedra."""
     a = points[cells[:, 1]] - points[cells[:, 0]]
@@ -188,7 +204,7 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     certificate = Certificate(ok=True)
     certificate.details["n_elements"] = int(len(cells))
     certificate.details["min_volume"] = float(volumes.min())
-    n_bad = int(np.sum((tetra_volumes(points, corner) <= 0) | (smallest_jacobian <= 0)))
+    n_bad = int(np.sum(_flat(points, corner) | (smallest_jacobian <= 0)))
     certificate.checks["positive_volumes"] = n_bad == 0
     if n_bad:
         certificate.failures.append(f"positive_volumes: {n_bad} inverted or flat element(s)")

@@ -624,6 +624,61 @@ def _resize_tangent_necks(necks: list[Neck], bodies: Packing, box: NDArray, spec
     return _remake_necks(necks, bodies, set(radii))
 
 
+#: a neck narrower than this fraction of ``mesh.neck_radius`` (times the smaller radius),
+#: and than ``WIDE_ENOUGH`` of the smaller radius, is widened to the smaller of the two
+NARROWEST_NECK = 0.5
+#: a neck of 0.05 r between two spheres of radius r opens a wedge of 5.7 degrees
+WIDE_ENOUGH = 0.05
+
+
+def _widen_narrow_necks(bodies: Packing, necks: list[Neck], spec: MeshSpec,
+                        report: dict) -> list[Neck]:
+    """Grow the smaller sphere of each pair whose neck is narrower than
+    ``min(NARROWEST_NECK x neck_radius, WIDE_ENOUGH)`` of the smaller radius until it is
+    that wide.
+
+    Spheres grown by ``sqrt(1 + f^2)`` overlap wherever they were closer than
+    about ``f^2 r / 2``, not only where they touched, and a pair just inside that
+    distance shares a neck of any radius down to zero. The matrix wedge about a rim
+    of radius ``a`` opens at ``asin(a / r1) + asin(a / r2)``, and an element in a
+    wedge of angle ``w`` has SICN at most about ``0.03 w`` (w in degrees): a neck of
+    0.006 r (a wedge of 0.7 degrees) kept SICN 0.02-0.07 about it whatever the sizes
+    (seed 227 of the robustness study). The growth asked is small (a neck of 0.05 r
+    in a pair of unit spheres 0.002 r more overlap), is listed in ``mesh.json`` →
+    ``effects`` → ``necks_widened`` (pair → the grown sphere's radius factor), and the
+    grown sphere's necks are found again (a new narrow one is widened in turn).
+    """
+    widened: dict[str, float] = {}
+    r = bodies.dims[:, 0]
+    least = min(NARROWEST_NECK * spec.neck_radius, WIDE_ENOUGH)
+    for _ in range(4):
+        # (1 % short of the least: the growth itself raises the smaller radius it is of)
+        narrow = [n for n in necks if n.radius < 0.99 * least * min(r[n.first], r[n.second])]
+        grown: set[int] = set()
+        for neck in narrow:
+            i, j = neck.first, neck.second
+            if i in grown or j in grown or i == j:
+                continue
+            small, other = (j, i) if r[j] <= r[i] else (i, j)
+            target = least * float(r[small])
+            distance = float(np.linalg.norm(bodies.center[j] - neck.shift - bodies.center[i]))
+            # the other sphere fixed, the circle of radius ``target`` on it lies at
+            # sqrt(r_o^2 - target^2) from its centre: the smaller sphere reaches it there
+            reach = distance**2 + r[other] ** 2 - 2.0 * distance * np.sqrt(r[other] ** 2 - target**2)
+            factor = float(np.sqrt(max(reach, 0.0))) / float(r[small])
+            if factor <= 1.0:
+                continue
+            bodies.dims[small] *= factor
+            widened[f"{i}-{j}"] = widened.get(f"{i}-{j}", 1.0) * factor
+            grown.add(small)
+        if not grown:
+            break
+        necks = _remake_necks(necks, bodies, grown)
+    if widened:
+        report["necks_widened"] = widened
+    return necks
+
+
 def _remake_necks(necks: list[Neck], bodies: Packing, spheres: set[int]) -> list[Neck]:
     """The necks of ``spheres`` found again for their present radii; the others kept."""
     kept = [n for n in necks if n.first not in spheres and n.second not in spheres]
@@ -657,6 +712,7 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
     on_floor = None
     if spec.contacts == "neck":
         on_floor, necks = _settle_on_floor(bodies, packing.box, spec, necks, report)
+        necks = _widen_narrow_necks(bodies, necks, spec, report)
     thickness = (spec.interphase_thickness(list(packing.population_names))
                  if spec.interphase is not None else None)
     # the shells as the bodies are now: what the cuts keep clear of (made again once the

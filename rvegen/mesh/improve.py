@@ -42,6 +42,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from rvegen.mesh.faceflat import lift_flat_face_elements
 from rvegen.mesh.replace import replace_elements
 
 __all__ = ["sicn", "Improver", "improve_gmsh_mesh"]
@@ -262,6 +263,12 @@ class Improver:
         self.touched.add(volume)
         self._dirty.update(int(v) for tet in new for v in tet)
 
+    def remove(self, old: list[int]) -> None:
+        """Drop the elements ``old`` and put nothing in their place."""
+        self.alive[old] = False
+        self.touched.update(int(self.volume[t]) for t in old)
+        self._dirty.update(int(v) for t in old for v in self.tets[t])
+
     def _set_region(self, bad: NDArray[np.int64]) -> None:
         """Load the boundary faces and edges near the bad elements (two rings of nodes)."""
         nodes = set(self.tets[bad].ravel().tolist())
@@ -326,6 +333,18 @@ class Improver:
         if found is None:
             return None
         around, ring = found
+        filled = self.fill_ring(a, b, ring, closed=True)
+        return None if filled is None else (filled[0], around, filled[1], filled[2])
+
+    def fill_ring(self, a: int, b: int, ring: list[int], closed: bool
+                  ) -> tuple[float, list, list] | None:
+        """The best elements to fill the polygon ``ring`` joined to ``a`` and to ``b``.
+
+        Two elements per triangle of the polygon's best triangulation (dynamic
+        programming); returns (worst quality, elements, qualities), or None when no
+        triangulation is valid. A ``closed`` ring's last vertex is joined to its first
+        already; an open one (around a boundary edge) gets that edge as a new one.
+        """
         m = len(ring)
         joined = {v: self._neighbourhood(v) for v in ring}
         best: dict[tuple[int, int], float] = {}
@@ -341,7 +360,7 @@ class Improver:
                     if low <= top:
                         continue
                     vi, vk, vj = ring[i], ring[k], ring[j]
-                    if any(abs(x - y) > 1 and not (x == 0 and y == m - 1)
+                    if any(abs(x - y) > 1 and not (closed and x == 0 and y == m - 1)
                            and ring[y] in joined[ring[x]]
                            for x, y in ((i, k), (k, j), (i, j))):
                         continue
@@ -365,7 +384,7 @@ class Improver:
             new += [(vi, vj, vk, a), (vi, vk, vj, b)]
             stack += [(i, k), (k, j)]
         quality = self._q(*new)
-        return float(quality.min()), around, new, quality.tolist()
+        return float(quality.min()), new, quality.tolist()
 
     def _flip23(self, t: int, face: tuple[int, ...]) -> tuple[float, list, list, list] | None:
         """Elements ``t`` and its neighbour across ``face`` as three around their apexes."""
@@ -565,7 +584,8 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
     if quality.min(initial=1.0) >= floor:  # nothing to improve: the report of a pass that did nothing
         worst = float(quality.min(initial=1.0))
         return {"floor": floor, "min_before": worst, "below_before": 0,
-                **Improver.no_operations(), "min_after": worst, "below_after": 0}
+                **Improver.no_operations(), "min_after": worst, "below_after": 0,
+                "flat_on_faces_removed": 0, "flat_on_faces_left": 0}
     _, triangles = gmsh.model.mesh.getElementsByType(2)
     boundary = index[np.asarray(triangles, dtype=np.int64)].reshape(-1, 3)
     used = np.unique(np.concatenate(tets))  # free model points (size fields) have nodes too
@@ -576,6 +596,8 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
     before = improver.quality[:improver.n]
     report: dict[str, Any] = {"floor": floor, "min_before": float(before.min(initial=1.0)),
                               "below_before": int(np.sum(before < floor))}
+    lifted = lift_flat_face_elements(gmsh, improver, index, points[used].min(axis=0),
+                                     points[used].max(axis=0))
     improver.run(floor * _AIM)
     if improver.added:
         first = int(gmsh.model.mesh.getMaxNodeTag()) + 1
@@ -585,6 +607,9 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
             gmsh.model.mesh.addNodes(3, volume, [int(tag)], improver.points[node].tolist())
     replace_elements(gmsh, 3, 4, [(volume, None, tags[improver.elements_of(volume)])
                                   for volume in sorted(improver.touched)])
+    if lifted["surfaces"]:
+        replace_elements(gmsh, 2, 2, [(surface, None, tags[triangles])
+                                      for surface, triangles in sorted(lifted["surfaces"].items())])
     for node in sorted(improver.moved - {n for n, _ in improver.added}):
         where = improver.points[node].tolist()
         surface = surface_of[improver.slide[node]] if improver.slide[node] >= 0 else None
@@ -592,7 +617,8 @@ def improve_gmsh_mesh(gmsh: Any, floor: float) -> dict[str, Any]:
         gmsh.model.mesh.setNode(int(tags[node]), where, uv)
     after = improver.quality[:improver.n][improver.alive[:improver.n]]
     report.update(improver.stats, min_after=float(after.min(initial=1.0)),
-                  below_after=int(np.sum(after < floor)))
+                  below_after=int(np.sum(after < floor)), flat_on_faces_removed=lifted["removed"],
+                  flat_on_faces_left=lifted["left"])
     return report
 
 

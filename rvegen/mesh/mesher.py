@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from rvegen.errors import StageError
 from rvegen.mesh.convex import convex_surfaces
@@ -309,29 +310,64 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
 
 
 def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> int:
-    """A node at the centre of every whole sphere smaller than two element sizes.
+    """A node inside every sphere smaller than two element sizes that is one piece.
 
     Such a sphere's surface nodes are all the volume mesher may have inside it, and any
     four of them are cospherical: a sliver between them survives (SICN 0.003 on a
-    lognormal gap bed at h = r_min). With its centre a node, the sphere fills with
-    tetrahedra from the centre to its surface triangles."""
+    lognormal gap bed at h = r_min). With a node inside, the sphere fills with
+    tetrahedra from it to its surface triangles. The node is the piece's centre of mass
+    (the centre of a whole sphere): a box face or neck plane that cuts the sphere near its
+    centre would leave the centre itself just under the cut's triangles (SICN 0.02, a
+    sphere cut 0.004 r above its centre by the top of a neck bed). A node closer than
+    ``_CENTRE_CLEARANCE`` of the radius to the piece's boundary is left out."""
     bodies = prepared.bodies
     pieces: dict[int, list[int]] = {}
     for volume, particle in model.volume_particle.items():
         if particle >= 0 and volume not in model.volume_shell:
             pieces.setdefault(particle, []).append(volume)
+    planes = _cut_planes(prepared)
     added = []
     for particle, volumes in pieces.items():
-        if (len(volumes) != 1 or int(bodies.kind[particle]) != SPHERE
-                or bodies.dims[particle, 0] >= 2.0 * size):
+        radius = float(bodies.dims[particle, 0])
+        if len(volumes) != 1 or int(bodies.kind[particle]) != SPHERE or radius >= 2.0 * size:
             continue
-        added.append((gmsh.model.occ.addPoint(*(float(v) for v in bodies.center[particle])),
-                      volumes[0]))
+        point = np.array(gmsh.model.occ.getCenterOfMass(3, volumes[0]))
+        centre = bodies.center[particle]
+        clearance = radius - float(np.linalg.norm(point - centre))
+        for origin, normal in planes.get(particle, ()):
+            clearance = min(clearance, abs(float(np.dot(point - origin, normal))))
+        if clearance >= _CENTRE_CLEARANCE * radius:
+            added.append((gmsh.model.occ.addPoint(*(float(v) for v in point)), volumes[0]))
     if added:
         gmsh.model.occ.synchronize()
         for point, volume in added:
             gmsh.model.mesh.embed(0, [point], 3, volume)
     return len(added)
+
+
+#: an embedded node at least this fraction of the radius from its piece's boundary: a
+#: hemisphere's centre of mass is 3/8 of it from the flat face
+_CENTRE_CLEARANCE = 0.3
+
+
+def _cut_planes(prepared: Prepared) -> dict[int, list[tuple[NDArray, NDArray]]]:
+    """Per sphere, the planes (a point, the unit normal) of the box faces that cut it and of
+    its necks, in the sphere's own frame."""
+    bodies, box = prepared.bodies, prepared.box
+    planes: dict[int, list[tuple[NDArray, NDArray]]] = {}
+    radius = bodies.dims[:, 0]
+    for axis in np.flatnonzero(~bodies.periodic):
+        normal = np.eye(3)[axis]
+        for side in (0, 1):
+            cut = np.flatnonzero(np.abs(bodies.center[:, axis] - box[side, axis]) < radius)
+            for particle in cut:
+                origin = bodies.center[particle].copy()
+                origin[axis] = box[side, axis]
+                planes.setdefault(int(particle), []).append((origin, normal))
+    for neck in prepared.necks:
+        planes.setdefault(neck.first, []).append((neck.plane, neck.axis))
+        planes.setdefault(neck.second, []).append((neck.plane + neck.shift, neck.axis))
+    return planes
 
 
 def volume_tolerance(order: int, size: float, r_min: float, swept: float = 0.0,

@@ -8,8 +8,10 @@ fails on that piece, splits its boundary edges and tries again, and so changes
 the 1-D mesh of one periodic curve but not of its partner ("curve N has 11
 vertices, whereas correspondant M has 5"). The body is the same whichever way
 its parametrisation turns, so each body's poles are turned to the direction,
-of a fixed set, farthest from every plane and contact that cuts it. Periodic
-images are copies of one solid, so they turn alike.
+of a fixed set, farthest from every plane and contact that cuts it, and its
+seam about them to where it meets every cut circle at an angle (a seam grazing a
+neck rim leaves curves a hair apart there). Periodic images are copies of one
+solid, so they turn alike.
 """
 
 from __future__ import annotations
@@ -123,8 +125,51 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
         helper = np.eye(3)[int(np.argmin(np.abs(pole)))]
         first = np.cross(pole, helper)
         first /= np.linalg.norm(first)
-        angles = np.pi * np.arange(8) / 4
+        angles = 2.0 * np.pi * np.arange(_SEAMS) / _SEAMS
         seams = np.cos(angles)[:, None] * first + np.sin(angles)[:, None] * np.cross(pole, first)
-        seam_scores = _clearance((centre + seams @ stretch.T)[:, None, :], planes[k], points[k])
-        frames[k] = _frame(pole, seams[int(np.argmax(seam_scores))])
+        axes, halves = _caps(centre, float(bodies.dims[k, 0]), planes[k], points[k])
+        frames[k] = _frame(pole, seams[int(np.argmax(_seam_margin(pole, seams, axes, halves)))])
     return frames
+
+
+#: seam meridians tried per sphere, evenly about its pole
+_SEAMS = 32
+
+
+def _caps(centre: NDArray, radius: float, planes: list[tuple[NDArray, float]],
+          points: list[NDArray]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The circles the cutting planes and contact points draw on a sphere, as caps: unit
+    axes from the centre and angular radii (0 for a contact point)."""
+    axes, halves = [], []
+    for normal, offset in planes:
+        distance = float(normal @ centre) - offset
+        if abs(distance) < radius:
+            axes.append(-normal if distance > 0 else normal)
+            halves.append(np.arccos(abs(distance) / radius))
+    for point in points:
+        towards = point - centre
+        axes.append(towards / max(float(np.linalg.norm(towards)), 1e-300))
+        halves.append(0.0)
+    return np.array(axes).reshape(-1, 3), np.array(halves)
+
+
+def _seam_margin(pole: NDArray, seams: NDArray, axes: NDArray, halves: NDArray
+                 ) -> NDArray[np.float64]:
+    """Per candidate seam, the smallest angle between its meridian and any cap's circle.
+
+    The seam is the half great circle from ``pole`` through ``seam`` to ``-pole``.
+    Where it crosses a circle squarely, or keeps clear of it, the boolean and gmsh
+    see an ordinary crossing or none; where it grazes one, the circle gets a vertex, or
+    passes a seam's end, a hair's breadth from a tangency: the curves there are 0.0002 r
+    apart, gmsh's 1-D mesh crowds to it, and the elements around are flat (SICN 0.02-0.06
+    on four neck beds of the robustness study, each at one such rim). So the seam is
+    turned to where every circle it meets it meets at an angle.
+    """
+    if not len(halves):
+        return np.zeros(len(seams))
+    along = axes @ pole                        # (caps,)
+    across = axes @ seams.T                    # (caps, seams)
+    nearest = np.where(across >= 0.0, np.hypot(along[:, None], across),
+                       np.abs(along)[:, None])  # cosine of the arc's distance to each axis
+    distance = np.arccos(np.clip(nearest, -1.0, 1.0))
+    return np.abs(distance - halves[:, None]).min(axis=0)

@@ -179,6 +179,10 @@ def _mesh_section(out: Path, figures: Path, report: dict, warnings: list[str]) -
         warnings.append(f"{altered} particles or necks were altered to clear box faces: "
                         + json.dumps({k: effects.get(k) for k in ("shrunk_for_faces",
                                                                   "necks_resized_for_faces")}))
+    if effects.get("necks_widened"):
+        warnings.append(f"{len(effects['necks_widened'])} narrow necks were widened (pair: "
+                        "radius factor of its smaller sphere): "
+                        + json.dumps(effects["necks_widened"]))
     body = "<h2>Mesh</h2>" + _table(rows)
     if path is None:
         return body + "<p>No mesh file to draw.</p>"

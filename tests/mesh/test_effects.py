@@ -48,6 +48,32 @@ def test_neck_between_unequal_spheres_lies_on_the_radical_plane():
     assert r2**2 - np.sum((neck.plane - c2) ** 2) == pytest.approx(neck.radius**2)
 
 
+@pytest.mark.parametrize("radii", [(1.0, 1.0), (2.0, 0.7)])
+def test_a_pair_just_inside_the_growth_gets_a_neck_no_narrower_than_the_least(radii):
+    """Spheres 0.998 of the growth apart overlap by a hair once grown: a neck of 0.006 r,
+    a matrix wedge of 0.7 degrees that no element fills well. The smaller sphere grows
+    until the neck is 0.05 r (checked from the radii and centres themselves), and the
+    change is reported."""
+    growth = (np.sqrt(1 + 0.1**2) - 1) * sum(radii)
+    spec = MeshSpec(contacts="neck", neck_radius=0.1, face_tolerance=0)
+    plain = prepare(_pair(gap=0.998 * growth, radii=radii), spec)
+    assert plain.report.get("necks_widened")
+    r1, r2 = plain.bodies.radius
+    distance = float(np.linalg.norm(plain.bodies.center[1] - plain.bodies.center[0]))
+    along = (distance**2 + r1**2 - r2**2) / (2 * distance)
+    assert np.sqrt(r1**2 - along**2) == pytest.approx(0.05 * min(r1, r2), rel=0.01)
+    (neck,) = plain.necks
+    assert neck.radius == pytest.approx(np.sqrt(r1**2 - along**2))
+    (factor,) = plain.report["necks_widened"].values()
+    assert 1.0 < factor < 1.003  # the smaller sphere grew, by a fraction of a percent
+    before = np.array(radii) * np.sqrt(1 + 0.1**2)
+    changed = np.flatnonzero(~np.isclose(plain.bodies.radius, before, rtol=1e-12, atol=0))
+    assert len(changed) == 1 and before[changed[0]] == before.min()  # the smaller one grew
+    assert plain.bodies.radius[changed[0]] == pytest.approx(before.min() * factor)
+    # a pair that touched gets its full neck and no change
+    assert "necks_widened" not in prepare(_pair(radii=radii), spec).report
+
+
 def test_separated_spheres_get_no_neck():
     assert prepare(_pair(gap=0.5), MeshSpec(contacts="neck")).necks == []
 

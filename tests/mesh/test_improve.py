@@ -128,3 +128,57 @@ def test_a_flat_element_on_a_surface_quad_is_removed() -> None:
     assert np.array_equal(improver.elements_of(1), tets[:2])
     faces, counts = _faces(upper)
     assert {tuple(f) for f in faces[counts == 1]} >= {(0, 1, 2), (0, 2, 3)}
+
+
+def _volume(points: np.ndarray, tets: np.ndarray) -> float:
+    p = points[tets]
+    return float(np.einsum("ij,ij->i", p[:, 1] - p[:, 0],
+                           np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 0])).sum() / 6.0)
+
+
+def test_a_flat_element_on_a_periodic_box_face_goes_and_both_faces_swap_their_diagonal() -> None:
+    """HXT's flat element on a box face (seed 9 of the robustness study: SICN 2e-15, four
+    nodes of the face x = 0.16, no operation of the improver can take it). It is removed,
+    the face takes its other diagonal, and so does the periodic image, whose elements
+    are filled again around the new diagonal: both faces keep one triangulation, the
+    elements stay positive and fill what they filled."""
+    from rvegen.mesh.faceflat import Faces, flat_on_faces, lift
+
+    quad = np.array([[0, 0, 0], [0, 1, 0], [0, 1, 1], [0, 0, 1]], float)  # x y z w at x = 0
+    points = np.vstack([quad, [[0.5, 0.5, 0.5]], quad + [1, 0, 0], [[0.45, 0.5, 0.55]]])
+    x0, y0, z0, w0, c0, x1, y1, z1, w1, c1 = range(10)
+    tets = _positive(points, np.array([(x0, y0, z0, w0),                    # flat, on x = 0
+                                       (x0, y0, w0, c0), (y0, z0, w0, c0),  # above it: y-w
+                                       (x1, y1, z1, c1), (x1, z1, w1, c1)]))  # image: x-z
+    sides = [(x0, y0, c0), (y0, z0, c0), (z0, w0, c0), (w0, x0, c0),
+             (x1, y1, c1), (y1, z1, c1), (z1, w1, c1), (w1, x1, c1)]
+    face0, face1 = [(x0, y0, z0), (x0, z0, w0)], [(x1, z1, y1), (x1, w1, z1)]
+    boundary = np.array(face0 + face1 + sides)
+    improver = Improver(points, tets, np.ones(5, dtype=np.int64), np.zeros(10, dtype=bool),
+                        boundary)
+    before = _volume(points, improver.elements_of(1))
+    faces = Faces(points, np.ones(3), {10: np.array(face0), 11: np.array(face1)},
+                  {10: (0, 0), 11: (0, 1)}, {10: 11, 11: 10})
+    flat = flat_on_faces(improver, np.zeros(3), np.ones(3))
+    assert flat == [0]
+    report = lift(improver, faces, flat)
+    assert report["removed"] == 1 and report["left"] == 0
+    live = improver.elements_of(1)
+    assert len(live) == 4 and sicn(points[live]).min() > 0.1
+    assert _volume(points, live) == pytest.approx(before)
+    new0, new1 = ({frozenset(t) for t in report["surfaces"][s].tolist()} for s in (10, 11))
+    assert new0 == {frozenset((x0, y0, w0)), frozenset((y0, z0, w0))}
+    assert new1 == {frozenset((x1, y1, w1)), frozenset((y1, z1, w1))}  # the same, moved
+    for surface, old in ((10, face0), (11, face1)):  # each face keeps its orientation
+        normal = [np.cross(points[b] - points[a], points[c] - points[a])[0]
+                  for a, b, c in report["surfaces"][surface].tolist()]
+        was = np.cross(points[old[0][1]] - points[old[0][0]], points[old[0][2]] - points[old[0][0]])[0]
+        assert np.all(np.sign(normal) == np.sign(was))
+    # the new triangles are faces of exactly one element each; the old ones of none
+    faces_of, counts = _faces(live)
+    held = {tuple(f) for f, k in zip(faces_of, counts) if k == 1}
+    for tri in report["surfaces"][10].tolist() + report["surfaces"][11].tolist():
+        assert tuple(sorted(tri)) in held
+    assert tuple(sorted((x0, y0, z0))) not in held and tuple(sorted((x1, y1, z1))) not in held
+    kept = {tuple(sorted(t)) for t in improver.boundary.tolist()}
+    assert tuple(sorted((x1, y1, w1))) in kept and tuple(sorted((x1, y1, z1))) not in kept
