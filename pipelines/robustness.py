@@ -553,7 +553,30 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "`rvegen/mesh/replace.py`). And a body made at the origin and translated into "
              "place is a located shape, which OpenCASCADE's booleans handle 10 x slower "
              "(200 spheres and a box: 1.06 s against 0.11 s); spheres are made at their "
-             "centres and turned about them.", ""]
+             "centres and turned about them.",
+             "- **A seam grazing a neck rim.** A sphere's seam (the meridian of its "
+             "parametrisation) was turned to keep its equator point off the cutting planes, "
+             "but the meridian could still pass 0.0002 r from tangent to a neck rim; gmsh's 1-D "
+             "mesh crowded there (segments of 0.004) and left flat elements about it (seeds 9, "
+             "42, 164, 220: SICN 0.02-0.075 at one rim each). On a sphere with necks the seam now "
+             "turns (of 32) to where every cut circle it meets it meets at an angle (`rvegen/mesh/poles.py`): "
+             "0.105-0.106 there, 2-7 % fewer elements.",
+             "- **A small sphere's centre node under a cut.** The node put at the centre of a "
+             "sphere smaller than two elements sat 0.004 r under the top face where that cut "
+             "the sphere near its equator (seeds 23, 206, 220: SICN 0.028-0.052). It is now the "
+             "piece's centre of mass, kept only 0.3 r or more from its cuts.",
+             "- **Flat elements on box faces.** HXT leaves now and then an element whose four "
+             "nodes lie in one box face (volume 1e-15, passed as positive by the certificate; "
+             "seed 9 after the seam fix, and rows at 1e-14 among the earlier runs). It is removed "
+             "and the face's quadrilateral, and its periodic image's, take the other diagonal "
+             "(`rvegen/mesh/faceflat.py`); the certificate now counts an element flat to "
+             "rounding (volume at most 1e-12 of its longest edge cubed) as flat.",
+             "- **Necks of any radius down to zero.** Spheres grown by sqrt(1 + f^2) overlap "
+             "where they were closer than about f^2 r / 2, and a pair just inside that distance "
+             "shares a neck as narrow as 0.006 r, a matrix wedge of 0.7 degrees that no element "
+             "fills well (seed 227: SICN 0.067). The smaller sphere grows (radius factors at "
+             "most 1.0021) until the neck is min(f / 2, 0.05) of the smaller radius "
+             "(`necks_widened`).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"

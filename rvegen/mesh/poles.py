@@ -114,6 +114,10 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
     bodies = prepared.bodies
     frames = np.tile(np.eye(3), (bodies.n, 1, 1))
     planes, points = _features(prepared)
+    # spheres with necks: their seams are turned off the rims. The same rule on every
+    # sphere of a 47-sphere lognormal gap bed made gmsh's MeshAdapt crash on one of them
+    # (a segmentation fault after recovering its edges); elsewhere the rule of 0.4 stays
+    necked = {n.first for n in prepared.necks} | {n.second for n in prepared.necks}
     for k in range(bodies.n):
         if bodies.kind[k] != SPHERE or not (planes[k] or points[k]):
             continue
@@ -125,10 +129,16 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
         helper = np.eye(3)[int(np.argmin(np.abs(pole)))]
         first = np.cross(pole, helper)
         first /= np.linalg.norm(first)
-        angles = 2.0 * np.pi * np.arange(_SEAMS) / _SEAMS
-        seams = np.cos(angles)[:, None] * first + np.sin(angles)[:, None] * np.cross(pole, first)
-        axes, halves = _caps(centre, float(bodies.dims[k, 0]), planes[k], points[k])
-        frames[k] = _frame(pole, seams[int(np.argmax(_seam_margin(pole, seams, axes, halves)))])
+        if k in necked:  # the seam meets every cut circle at an angle
+            angles = 2.0 * np.pi * np.arange(_SEAMS) / _SEAMS
+            seams = np.cos(angles)[:, None] * first + np.sin(angles)[:, None] * np.cross(pole, first)
+            axes, halves = _caps(centre, float(bodies.dims[k, 0]), planes[k], points[k])
+            score = _seam_margin(pole, seams, axes, halves)
+        else:  # the seam's equator point farthest from the cuts
+            angles = np.pi * np.arange(8) / 4
+            seams = np.cos(angles)[:, None] * first + np.sin(angles)[:, None] * np.cross(pole, first)
+            score = _clearance((centre + seams @ stretch.T)[:, None, :], planes[k], points[k])
+        frames[k] = _frame(pole, seams[int(np.argmax(score))])
     return frames
 
 
