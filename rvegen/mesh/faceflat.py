@@ -52,8 +52,8 @@ class Faces:
                  triangles: dict[int, NDArray[np.int64]], side: dict[int, tuple[int, int]],
                  partner: dict[int, int]) -> None:
         self.points, self.length = points, np.asarray(length, dtype=np.float64)
-        self.triangles = {s: [tuple(int(v) for v in t) for t in tris]
-                          for s, tris in triangles.items()}
+        self.triangles: dict[int, list[tuple[int, int, int]]] = {
+            s: [(int(a), int(b), int(c)) for a, b, c in tris] for s, tris in triangles.items()}
         self.side, self.partner = side, partner
         self.where: dict[tuple[int, ...], int] = {
             tuple(sorted(t)): s for s, tris in self.triangles.items() for t in tris}
@@ -221,7 +221,8 @@ def lift(improver: Any, faces: Faces, flat: list[int]) -> dict[str, Any]:
             if mapped is None or swapped is None:
                 report["left"] += 1
                 continue
-            image = (faces.partner[surface], tuple(mapped), swapped)
+            image = (faces.partner[surface], (mapped[0], mapped[1], mapped[2], mapped[3]),
+                     swapped)
         improver.remove([t])
         faces.swap(surface, (x, y, z, w), improver.points)
         if image is not None:
