@@ -204,10 +204,14 @@ def certify_mesh(mesh: Any, box: NDArray[np.float64], periodic: NDArray[np.bool_
     certificate = Certificate(ok=True)
     certificate.details["n_elements"] = int(len(cells))
     certificate.details["min_volume"] = float(volumes.min())
-    n_bad = int(np.sum(_flat(points, corner) | (smallest_jacobian <= 0)))
+    bad = np.flatnonzero(_flat(points, corner) | (smallest_jacobian <= 0))
+    n_bad = int(len(bad))
     certificate.checks["positive_volumes"] = n_bad == 0
     if n_bad:
-        certificate.failures.append(f"positive_volumes: {n_bad} inverted or flat element(s)")
+        where = "; ".join(str(np.round(points[corner[e]].mean(axis=0), 4).tolist())
+                          for e in bad[:3])
+        certificate.failures.append(f"positive_volumes: {n_bad} inverted or flat element(s), "
+                                    f"the first at {where}")
     total, box_volume = float(volumes.sum()), float(np.prod(box[1] - box[0]))
     volume_error = abs(total - box_volume) / box_volume
     certificate.details["volume_error"] = volume_error
