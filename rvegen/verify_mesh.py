@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 from numpy.typing import NDArray
 
 from rvegen.errors import InputError
@@ -129,11 +130,31 @@ FLAT_VOLUME = 1e-12
 
 def _flat(points: NDArray[np.float64], corner: NDArray[np.int64]) -> NDArray[np.bool_]:
     """Corner tetrahedra that are inverted or flat (see :data:`FLAT_VOLUME`)."""
-    p = points[corner]
-    longest = np.zeros(len(corner))
-    for i, j in ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3)):
-        longest = np.maximum(longest, np.einsum("ij,ij->i", p[:, i] - p[:, j], p[:, i] - p[:, j]))
-    return tetra_volumes(points, corner) <= FLAT_VOLUME * longest**1.5
+    return _flat_kernel(np.ascontiguousarray(points, dtype=np.float64),
+                        np.ascontiguousarray(corner, dtype=np.int64), FLAT_VOLUME)
+
+
+@njit(cache=True)
+def _flat_kernel(points: NDArray[np.float64], corner: NDArray[np.int64],
+                 ratio: float) -> NDArray[np.bool_]:
+    out = np.empty(corner.shape[0], dtype=np.bool_)
+    edge = np.empty((6, 3))
+    for e in range(corner.shape[0]):
+        a, b, c, d = corner[e, 0], corner[e, 1], corner[e, 2], corner[e, 3]
+        longest = 0.0
+        k = 0
+        for i, j in ((a, b), (a, c), (a, d), (b, c), (b, d), (c, d)):
+            length = 0.0
+            for x in range(3):
+                edge[k, x] = points[j, x] - points[i, x]
+                length += edge[k, x] * edge[k, x]
+            longest = max(longest, length)
+            k += 1
+        u, v, w = edge[0], edge[1], edge[2]
+        volume = (u[0] * (v[1] * w[2] - v[2] * w[1]) - u[1] * (v[0] * w[2] - v[2] * w[0])
+                  + u[2] * (v[0] * w[1] - v[1] * w[0])) / 6.0
+        out[e] = volume <= ratio * longest * np.sqrt(longest)
+    return out
 
 
 def tetra_volumes(points: NDArray[np.float64], cells: NDArray[np.int64]) -> NDArray[np.float64]:

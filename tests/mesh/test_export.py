@@ -113,3 +113,14 @@ def test_certificate_catches_broken_meshes(written):
     holed = meshio.Mesh(good.points, [("tetra", good.cells[0].data[1:])],
                         cell_data={k: [v[0][1:]] for k, v in good.cell_data.items()})
     assert not certify_mesh(holed, box, periodic).checks["box_volume"]
+    # one element flattened to rounding: four of its nodes put in one plane
+    flat = meshio.Mesh(good.points.copy(), good.cells, cell_data=good.cell_data)
+    tet = flat.cells[0].data[0]
+    p = flat.points[tet[:4]]
+    normal = np.cross(p[1] - p[0], p[2] - p[0])
+    normal /= np.linalg.norm(normal)
+    flat.points[tet[3]] = p[3] - ((p[3] - p[0]) @ normal) * normal * (1 - 1e-14)
+    failed = certify_mesh(flat, box, periodic)
+    assert not failed.checks["positive_volumes"]
+    centroid = str(np.round(flat.points[tet[:4]].mean(axis=0), 4).tolist())
+    assert any(f"the first at {centroid}" in f for f in failed.failures)  # that one, flat
