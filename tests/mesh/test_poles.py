@@ -73,5 +73,5 @@ def test_no_seam_grazes_a_neck_rim(seed: int) -> None:
             checked += 1
             cosine = abs(float(seam_tangent[a] @ rim_tangent[b]))
             worst = min(worst, float(np.degrees(np.arccos(min(cosine, 1.0)))))
-    # (under the earlier rule 14 of seed 42's seams came this close, one at 0.03 degrees)
+    # (under the earlier rule a seam of each seed came within 0.03 degrees of tangent)
     assert worst >= 10.0, (checked, worst)
