@@ -362,9 +362,8 @@ def run_all(seeds: list[int], timeout: float, save=None) -> list[dict[str, Any]]
         queue_in.put(None)
         while pending:
             seed = pending[0]
-            try:
-                row = queue_out.get(timeout=timeout + 60)
-            except Exception:  # noqa: BLE001 - timeout or a dead worker
+            row = _next_row(queue_out, worker, timeout + 60)
+            if row is None:  # past the time limit, or the worker died (a crash in gmsh)
                 drawn = scene(seed)
                 alive = worker.is_alive()
                 rows.append({"seed": seed, "category": drawn["category"], "label": drawn["label"],
@@ -385,6 +384,24 @@ def run_all(seeds: list[int], timeout: float, save=None) -> list[dict[str, Any]]
         else:
             worker.join(timeout=10)
     return rows
+
+
+def _next_row(queue_out, worker, limit: float) -> dict[str, Any] | None:  # noqa: ANN001
+    """The worker's next row, or None past ``limit`` seconds or once the worker is dead
+    (checked every second: a worker killed by a crash in gmsh sends nothing more)."""
+    import queue
+
+    deadline = time.monotonic() + limit
+    while time.monotonic() < deadline:
+        try:
+            return queue_out.get(timeout=1.0)
+        except queue.Empty:
+            if not worker.is_alive():
+                try:
+                    return queue_out.get(timeout=1.0)  # what it sent before it ended
+                except queue.Empty:
+                    return None
+    return None
 
 
 def _print_row(row: dict[str, Any]) -> None:
@@ -667,9 +684,14 @@ def main(argv: list[str] | None = None) -> None:
                  or (args.rerun_category and r["category"].startswith(args.rerun_category))
                  or (args.rerun_label and args.rerun_label in r["label"])]
         again = [seed for seed in again if seed % n == k]
-        fresh = {r["seed"]: r for r in run_all(again, args.timeout)}
-        stored["rows"] = [fresh.get(r["seed"], r) for r in stored["rows"]]
-        path.write_text(json.dumps(stored, indent=1))
+        old_rows = list(stored["rows"])
+
+        def keep(rows: list[dict[str, Any]]) -> None:  # after every scene: a cut run keeps them
+            fresh = {r["seed"]: r for r in rows}
+            stored["rows"] = [fresh.get(r["seed"], r) for r in old_rows]
+            path.write_text(json.dumps(stored, indent=1))
+
+        keep(run_all(again, args.timeout, keep))
         write_page(stored["rows"], stored.get("before"))
         return
     if args.merge:
