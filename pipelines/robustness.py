@@ -428,7 +428,9 @@ def _table(rows: list[dict[str, Any]]) -> list[str]:
 
         worst = min((r["sicn_min"] for r in meshed), default=float("nan"))
         name = f"**{category}**" if category == "all" else category
-        lines.append(f"| {name} | {len(group)} | {len(ok)} ({100 * len(ok) / max(1, len(group)):.0f} %) "
+        # (never rounded up to 100: 299 of 300 is 99.7 %)
+        share = "100" if len(ok) == len(group) else f"{min(100 * len(ok) / max(1, len(group)), 99.9):.1f}"
+        lines.append(f"| {name} | {len(group)} | {len(ok)} ({share} %) "
                      f"| {med('seconds', group):.1f} | {med('elements'):,.0f} | {worst:.3f} / "
                      f"{med('sicn_min'):.3f} | {med('sicn_median'):.3f} |")
     return lines
@@ -593,7 +595,13 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "shares a neck as narrow as 0.006 r, a matrix wedge of 0.7 degrees that no element "
              "fills well (seed 227: SICN 0.067). The smaller sphere grows (radius factors at "
              "most 1.0021) until the neck is min(f / 2, 0.05) of the smaller radius "
-             "(`necks_widened`).", ""]
+             "(`necks_widened`).",
+             "- **Open: a crash inside gmsh's HXT** (seed 148, a bimodal 3:1 neck bed at "
+             "h = r). gmsh's 3-D mesher aborts the process (\"double free or corruption\", "
+             "exit -6), so no exception reaches rvegen. Undoing any one of the seam rule, the "
+             "neck widening or the centre nodes alone avoids it, so it is HXT's, set off by "
+             "this one surface mesh; a guard would run the 3-D meshing in a forked child and "
+             "retry with another algorithm when it dies.", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
