@@ -146,11 +146,7 @@ def _open_ring(improver: Any, a: int, b: int, start: int, end: int
     around = improver._with((a, b))
     if not around or len({int(improver.volume[t]) for t in around}) != 1:
         return None
-    link: dict[int, list[int]] = {}
-    for t in around:
-        c, d = (int(v) for v in improver.tets[t] if v != a and v != b)
-        link.setdefault(c, []).append(d)
-        link.setdefault(d, []).append(c)
+    link = improver.link(a, b, around)
     if len(link.get(start, ())) != 1 or len(link.get(end, ())) != 1:
         return None
     ring, previous = [start], None

@@ -293,6 +293,16 @@ class Improver:
 
     # ------------------------------------------------------------------ operations
 
+    def link(self, a: int, b: int, around: list[int]) -> dict[int, list[int]]:
+        """For the elements ``around`` edge ``ab``: each other vertex and those it shares an
+        element with (two for a vertex inside the ring, one at an open ring's ends)."""
+        link: dict[int, list[int]] = {}
+        for t in around:
+            c, d = (int(v) for v in self.tets[t] if v != a and v != b)
+            link.setdefault(c, []).append(d)
+            link.setdefault(d, []).append(c)
+        return link
+
     def _ring(self, a: int, b: int) -> tuple[list[int], list[int]] | None:
         """The elements around edge ``ab`` and the ring of their other vertices, ordered so
         that ``(a, b, v_i, v_i+1)`` are positive; None when the ring does not close."""
@@ -301,11 +311,7 @@ class Improver:
             return None
         if len({int(self.volume[t]) for t in around}) != 1:
             return None
-        link: dict[int, list[int]] = {}
-        for t in around:
-            c, d = (int(v) for v in self.tets[t] if v != a and v != b)
-            link.setdefault(c, []).append(d)
-            link.setdefault(d, []).append(c)
+        link = self.link(a, b, around)
         if any(len(v) != 2 for v in link.values()):
             return None
         start = next(iter(link))

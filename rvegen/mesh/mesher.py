@@ -14,7 +14,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from rvegen.errors import StageError
 from rvegen.mesh.convex import convex_surfaces
@@ -30,6 +29,7 @@ from rvegen.mesh.geometry import (
     set_periodic,
 )
 from rvegen.mesh.improve import improve_gmsh_mesh
+from rvegen.mesh.poles import cuts
 from rvegen.mesh.session import gmsh_session
 from rvegen.mesh.sizing import (
     GAP_QUALITY_LENS,
@@ -325,7 +325,7 @@ def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> 
     for volume, particle in model.volume_particle.items():
         if particle >= 0 and volume not in model.volume_shell:
             pieces.setdefault(particle, []).append(volume)
-    planes = _cut_planes(prepared)
+    planes = cuts(prepared)[0]
     added = []
     for particle, volumes in pieces.items():
         radius = float(bodies.dims[particle, 0])
@@ -334,8 +334,8 @@ def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> 
         point = np.array(gmsh.model.occ.getCenterOfMass(3, volumes[0]))
         centre = bodies.center[particle]
         clearance = radius - float(np.linalg.norm(point - centre))
-        for origin, normal in planes.get(particle, ()):
-            clearance = min(clearance, abs(float(np.dot(point - origin, normal))))
+        for normal, offset in planes[particle]:
+            clearance = min(clearance, abs(float(normal @ point) - offset))
         if clearance >= _CENTRE_CLEARANCE * radius:
             added.append((gmsh.model.occ.addPoint(*(float(v) for v in point)), volumes[0]))
     if added:
@@ -348,26 +348,6 @@ def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> 
 #: an embedded node at least this fraction of the radius from its piece's boundary: a
 #: hemisphere's centre of mass is 3/8 of it from the flat face
 _CENTRE_CLEARANCE = 0.3
-
-
-def _cut_planes(prepared: Prepared) -> dict[int, list[tuple[NDArray, NDArray]]]:
-    """Per sphere, the planes (a point, the unit normal) of the box faces that cut it and of
-    its necks, in the sphere's own frame."""
-    bodies, box = prepared.bodies, prepared.box
-    planes: dict[int, list[tuple[NDArray, NDArray]]] = {}
-    radius = bodies.dims[:, 0]
-    for axis in np.flatnonzero(~bodies.periodic):
-        normal = np.eye(3)[axis]
-        for side in (0, 1):
-            cut = np.flatnonzero(np.abs(bodies.center[:, axis] - box[side, axis]) < radius)
-            for particle in cut:
-                origin = bodies.center[particle].copy()
-                origin[axis] = box[side, axis]
-                planes.setdefault(int(particle), []).append((origin, normal))
-    for neck in prepared.necks:
-        planes.setdefault(neck.first, []).append((neck.plane, neck.axis))
-        planes.setdefault(neck.second, []).append((neck.plane + neck.shift, neck.axis))
-    return planes
 
 
 def volume_tolerance(order: int, size: float, r_min: float, swept: float = 0.0,

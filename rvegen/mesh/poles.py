@@ -23,7 +23,7 @@ from rvegen.mesh.effects import Prepared
 from rvegen.packing import SPHERE
 from rvegen.shapes import bounding_radius
 
-__all__ = ["pole_frames"]
+__all__ = ["cuts", "pole_frames"]
 
 
 def _directions(count: int = 48) -> NDArray[np.float64]:
@@ -56,8 +56,9 @@ def _planes(centre: NDArray, reach: float, box: NDArray, periodic: NDArray
     return out
 
 
-def _features(prepared: Prepared) -> tuple[list[list[tuple[NDArray, float]]], list[list[NDArray]]]:
-    """Per body: the planes that cut it and the points where it touches another body."""
+def cuts(prepared: Prepared) -> tuple[list[list[tuple[NDArray, float]]], list[list[NDArray]]]:
+    """Per body: the planes (unit normal, offset) of the box faces and necks that cut it, and
+    the points where it touches another body."""
     bodies = prepared.bodies
     reach = bounding_radius(bodies)
     planes = [_planes(bodies.center[k], float(reach[k]), prepared.box, bodies.periodic)
@@ -113,7 +114,7 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
     """
     bodies = prepared.bodies
     frames = np.tile(np.eye(3), (bodies.n, 1, 1))
-    planes, points = _features(prepared)
+    planes, points = cuts(prepared)
     # spheres with necks: their seams are turned off the rims. The same rule on every
     # sphere of a 47-sphere lognormal gap bed made gmsh's MeshAdapt crash on one of them
     # (a segmentation fault after recovering its edges); elsewhere the rule of 0.4 stays
