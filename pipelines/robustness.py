@@ -285,7 +285,7 @@ def run_one(seed: int) -> dict[str, Any]:
         quality = report["quality"]["minSICN"]
         row.update(elements=report["n_elements"], sicn_min=quality["min"],
                    sicn_median=quality["median"], below_01=quality["below_0.1"],
-                   changes=_changes(report.get("effects", {})))
+                   changes=_changes(report.get("effects", {}), report.get("crashes", [])))
         if certificate.ok:
             row["status"] = "ok"
         else:
@@ -299,9 +299,10 @@ def run_one(seed: int) -> dict[str, Any]:
     return row
 
 
-def _changes(effects: dict[str, Any]) -> str:
-    """What the mesher changed in the geometry, in a few words."""
-    words = []
+def _changes(effects: dict[str, Any], crashes: list[dict[str, Any]] | None = None) -> str:
+    """What the mesher changed in the geometry, or retried after a crash, in a few words."""
+    words = [f"gmsh crashed in {c['stage']} ({c['algorithm']}), redone with {c['retried_with']}"
+             for c in crashes or []]
     for key, label in (("shrunk_for_faces", "shrunk"), ("shrunk_for_contacts", "opened"),
                        ("necks_resized_for_faces", "necks resized"),
                        ("necks_widened", "necks widened"),
@@ -596,12 +597,13 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "fills well (seed 227: SICN 0.067). The smaller sphere grows (radius factors at "
              "most 1.0021) until the neck is min(f / 2, 0.05) of the smaller radius "
              "(`necks_widened`).",
-             "- **Open: a crash inside gmsh's HXT** (seed 148, a bimodal 3:1 neck bed at "
-             "h = r). gmsh's 3-D mesher aborts the process (\"double free or corruption\", "
-             "exit -6), so no exception reaches rvegen. Undoing any one of the seam rule, the "
-             "neck widening or the centre nodes alone avoids it, so it is HXT's, set off by "
-             "this one surface mesh; a guard would run the 3-D meshing in a forked child and "
-             "retry with another algorithm when it dies.", ""]
+             "- **A crash inside gmsh's HXT** (seed 148, a bimodal 3:1 neck bed at h = r). "
+             "gmsh's 3-D mesher aborted the process (\"double free or corruption\", exit -6), "
+             "so no exception reached rvegen. Undoing any one of the seam rule, the neck "
+             "widening or the centre nodes alone avoided it: it is HXT's, set off by this one "
+             "surface mesh. The meshing stages now run in a forked child; when it dies, the "
+             "stage that crashed is run again with its other algorithm (here Delaunay), and "
+             "mesh.json lists the crash (`crashes`; docs/meshing.md).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
@@ -609,7 +611,7 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
         lines.append("")
     changed = [r for r in rows if r.get("changes")]
     if changed:
-        lines += ["### Geometry the mesher changed", "",
+        lines += ["### Geometry the mesher changed, and stages it redid", "",
                   f"{len(changed)} scenes; each change is listed in the scene's `mesh.json` "
                   "(`effects`).", "", "| seed | scene | changes |", "|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['changes']} |" for r in changed[:40]]

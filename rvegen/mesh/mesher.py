@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from rvegen.errors import StageError
+from rvegen.mesh.child import CrashError, in_child
 from rvegen.mesh.convex import convex_surfaces
 from rvegen.mesh.effects import Prepared, prepare
 from rvegen.mesh.extract import Extracted, extract
@@ -162,7 +163,10 @@ _PERIODIC_FAILURE = re.compile(r"[Pp]eriodic|correspondant|counterpart|HXT 3D me
 def _warnings(prepared: Prepared, spec: MeshSpec, report: dict[str, Any]) -> list[str]:
     """Point contacts left as they are, and interphases meeting in thin wedges or films: the
     documented limitations, named pair by pair."""
-    out = []
+    out = [f"gmsh crashed in stage {c['stage']}"
+           + (f" with {c['algorithm']}" if c["algorithm"] else "")
+           + f" ({c['said'] or c['status']}); meshed again with {c['retried_with']}"
+           for c in report.get("crashes", [])]
     worst = report["quality"]["minSICN"]["min"]
     interphase: dict[str, Any] = prepared.report.get("interphase") or {}  # type: ignore[assignment]
     narrow = interphase.get("narrow_meetings") or []
@@ -267,34 +271,61 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
     elif extra_fields:
         install_background(gmsh, extra_fields)
-    swept: list[float] = []  # volume the straightened quadratic edges may have moved
-    flipped: dict[str, int] = {}
-    improved: dict[str, Any] = {}
-    for stage, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, timings)),
-                        ("convex_surfaces",
-                         lambda: flipped.update(convex_surfaces(gmsh, model, prepared))),
-                        ("mesh_3d", lambda: _generate_volumes(gmsh, prepared)),
-                        ("optimize", lambda: _optimize(gmsh, spec)),
-                        ("improve", lambda: improved.update(
-                            improve_gmsh_mesh(gmsh, spec.quality_floor)
-                            if spec.quality_floor > 0 else {})),
-                        ("order", lambda: swept.append(_order(gmsh, spec, size)))):
+    crashes: list[dict[str, Any]] = []
+    skip_optimizer: list[bool] = []
+
+    def stages(stage: Callable[[str], None]) -> tuple[Any, ...]:
+        """Every meshing stage, in the child of :func:`in_child`: what the parent needs."""
+        times: dict[str, float] = {}
+        swept: list[float] = []  # volume the straightened quadratic edges may have moved
+        flipped: dict[str, int] = {}
+        improved: dict[str, Any] = {}
+        for name, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, times)),
+                           ("convex_surfaces",
+                            lambda: flipped.update(convex_surfaces(gmsh, model, prepared))),
+                           ("mesh_3d", lambda: _generate_volumes(gmsh, prepared)),
+                           ("optimize", lambda: _optimize(gmsh, spec, bool(skip_optimizer))),
+                           ("improve", lambda: improved.update(
+                               improve_gmsh_mesh(gmsh, spec.quality_floor)
+                               if spec.quality_floor > 0 else {})),
+                           ("order", lambda: swept.append(_order(gmsh, spec, size)))):
+            clock = time.perf_counter()
+            stage(name.replace("_", " "))
+            call()
+            times[name] = time.perf_counter() - clock
         clock = time.perf_counter()
-        progress(stage.replace("_", " "))
-        call()
-        timings[stage] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    extracted = extract(gmsh, model.volume_particle, phase_of_volume, model.face_surfaces,
-                        model.volume_shell)
-    msh = _native_files(gmsh, extracted, spec)
-    timings["extract"] = time.perf_counter() - clock
-    clock = time.perf_counter()
-    quality = _quality(gmsh, extracted.volume_tags)
-    quality["scaled_jacobian"] = scaled_jacobian(extracted)
-    timings["quality"] = time.perf_counter() - clock
+        stage("extract")
+        extracted = extract(gmsh, model.volume_particle, phase_of_volume, model.face_surfaces,
+                            model.volume_shell)
+        msh = _native_files(gmsh, extracted, spec)
+        times["extract"] = time.perf_counter() - clock
+        clock = time.perf_counter()
+        stage("quality")
+        quality = _quality(gmsh, extracted.volume_tags)
+        quality["scaled_jacobian"] = scaled_jacobian(extracted)
+        times["quality"] = time.perf_counter() - clock
+        return extracted, msh, quality, sum(swept), flipped, improved, times
+
+    while True:
+        try:
+            (extracted, msh, quality, swept, flipped, improved, times), forked = in_child(
+                stages, progress, spec.threads)
+            break
+        except CrashError as crash:
+            used = _algorithm(gmsh, crash.stage)
+            instead = _after_crash(gmsh, crash.stage, crashes, skip_optimizer)
+            crashes.append({"stage": crash.stage, "algorithm": used, "status": crash.status,
+                            "said": crash.said, "retried_with": instead})
+            if instead is None:
+                tried = "; ".join(f"{c['stage']}: {c['status']}" for c in crashes[:-1])
+                raise RuntimeError(f"{crash}{f' (before it: {tried})' if tried else ''}; no "
+                                   "other algorithm is left to try for that stage") from crash
+            progress(f"{crash}; trying again with {instead}")
+    timings.update(times)
+    timings["fork"] = forked
     result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
     result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min,
-                                        sum(swept)))
+                                        swept))
     result.report.update({"element_size": size, "order": spec.order,
                           "phase_names": phase_labels(names, bool(prepared.shells)),
                           "n_nodes": int(extracted.points.shape[0]),
@@ -305,8 +336,49 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                           "surface_flips": flipped.get("flips", 0),
                           "improvement": improved, "small_features": feature_report,
                           "n_solids_with_images": model.n_images,
-                          "matrix_pockets": model.matrix_pockets})
+                          "matrix_pockets": model.matrix_pockets,
+                          "crashes": crashes})
     return result
+
+
+#: what a stage that crashed gmsh is run with next: 3-D and 2-D algorithms in turn
+_AFTER_CRASH = {"mesh 3d": ("Mesh.Algorithm3D", {1: "delaunay", 10: "hxt"}),
+                "mesh 2d": ("Mesh.Algorithm", {6: "frontal-delaunay", 5: "delaunay",
+                                               1: "meshadapt"})}
+
+
+def _algorithm(gmsh: Any, stage: str) -> str | None:
+    """The name of the algorithm a meshing stage runs with now (None for other stages)."""
+    if stage not in _AFTER_CRASH:
+        return None
+    option, names = _AFTER_CRASH[stage]
+    number = int(gmsh.option.getNumber(option))
+    return names.get(number, str(number))
+
+
+def _after_crash(gmsh: Any, stage: str, crashes: list[dict[str, Any]],
+                 skip_optimizer: list[bool]) -> str | None:
+    """Set up the next try of a stage in which gmsh crashed; what it will use, or None.
+
+    The parent's model is as it was before the fork (no mesh), so only the option
+    changes: the volume mesher or the surface mesher takes its next algorithm (each
+    tried once), and a crash in gmsh's optimiser leaves that optimiser out (rvegen's
+    own improvement still runs).
+    """
+    if stage == "optimize" and not skip_optimizer:
+        skip_optimizer.append(True)
+        return "no gmsh optimizer"
+    if stage not in _AFTER_CRASH:
+        return None
+    option, names = _AFTER_CRASH[stage]
+    tried = {int(gmsh.option.getNumber(option))} | {
+        number for number, name in names.items()
+        for c in crashes if c["stage"] == stage and name in (c["algorithm"], c["retried_with"])}
+    for number, name in names.items():
+        if number not in tried:
+            gmsh.option.setNumber(option, number)
+            return name
+    return None
 
 
 def _embed_centres(gmsh: Any, model: Model, prepared: Prepared, size: float) -> int:
@@ -534,7 +606,9 @@ def _generate_volumes(gmsh: Any, prepared: Prepared) -> None:
     gmsh.model.mesh.generate(3)
 
 
-def _optimize(gmsh: Any, spec: MeshSpec) -> None:
+def _optimize(gmsh: Any, spec: MeshSpec, skip: bool = False) -> None:
+    if skip:  # gmsh's optimiser crashed on this model (_after_crash)
+        return
     if spec.optimizer == "default":
         gmsh.model.mesh.optimize("", force=True)
     elif spec.optimizer == "netgen":

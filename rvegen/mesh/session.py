@@ -110,6 +110,9 @@ def interruptible(function: Callable[..., T], *args: Any,
     except BaseException:
         if worker.is_alive():
             _ABANDONED.append(worker)
+            from rvegen.mesh.child import kill_children
+
+            kill_children()  # a meshing child of the worker's would run on past the stop
         raise
     if "error" in box:
         raise box["error"]
