@@ -143,7 +143,7 @@ def _open_ring(improver: Any, a: int, b: int, start: int, end: int
                ) -> tuple[list[int], list[int]] | None:
     """The elements around the boundary edge ``ab`` and their other vertices in order
     from ``start`` to ``end`` (the edge's two boundary triangles' third vertices)."""
-    around = improver._with((a, b))
+    around = improver.containing((a, b))
     if not around or len({int(improver.volume[t]) for t in around}) != 1:
         return None
     link = improver.link(a, b, around)
@@ -169,7 +169,7 @@ def _swap_image(improver: Any, a: int, b: int, start: int, end: int
     around, ring = found
     if len(ring) == 2:  # the image holds a flat element on its quadrilateral too: drop it
         return around, [], []
-    turns = improver._q(*[(a, b, ring[i], ring[i + 1]) for i in range(len(ring) - 1)])
+    turns = improver.sicn_of(*[(a, b, ring[i], ring[i + 1]) for i in range(len(ring) - 1)])
     if turns[int(np.argmax(np.abs(turns)))] < 0:
         a, b = b, a
     filled = improver.fill_ring(a, b, ring, closed=False)
@@ -224,7 +224,7 @@ def lift(improver: Any, faces: Faces, flat: list[int]) -> dict[str, Any]:
         if image is not None:
             other, quad, (old, new, quality) = image
             if new:
-                improver._replace(old, new, quality)
+                improver.replace(old, new, quality)
             else:
                 improver.remove(old)
             faces.swap(other, quad, improver.points)

@@ -234,7 +234,7 @@ class Improver:
                      if self.alive[t]]
         return found + [t for t in self._extra.get(node, ()) if self.alive[t]]
 
-    def _with(self, nodes: tuple[int, ...]) -> list[int]:
+    def containing(self, nodes: tuple[int, ...]) -> list[int]:
         """The live elements that hold every one of ``nodes``."""
         around = self.incident(nodes[0])
         if not around or len(nodes) == 1:
@@ -249,8 +249,9 @@ class Improver:
         """The nodes joined to ``node`` by an edge (and ``node``)."""
         return set(self.tets[self.incident(node)].ravel().tolist())
 
-    def _replace(self, old: list[int], new: list[tuple[int, int, int, int]],
-                 quality: list[float]) -> None:
+    def replace(self, old: list[int], new: list[tuple[int, int, int, int]],
+                quality: list[float]) -> None:
+        """Elements ``old`` give way to ``new`` (with their qualities), in ``old``'s volume."""
         volume = int(self.volume[old[0]])
         self.alive[old] = False
         self._grow(len(new))
@@ -285,11 +286,12 @@ class Improver:
         key = tuple(sorted(int(n) for n in nodes))
         return key in (self._edges if len(key) == 2 else self._faces)
 
-    def _q(self, *tets: tuple[int, int, int, int]) -> NDArray[np.float64]:
+    def sicn_of(self, *tets: tuple[int, int, int, int]) -> NDArray[np.float64]:
+        """gmsh's SICN of the tetrahedra ``tets`` (node quadruples), not yet in the mesh."""
         return sicn(self.points[np.array(tets, dtype=np.int64)])
 
     def _connected(self, a: int, b: int) -> bool:
-        return bool(self._with((a, b)))
+        return bool(self.containing((a, b)))
 
     # ------------------------------------------------------------------ operations
 
@@ -306,7 +308,7 @@ class Improver:
     def _ring(self, a: int, b: int) -> tuple[list[int], list[int]] | None:
         """The elements around edge ``ab`` and the ring of their other vertices, ordered so
         that ``(a, b, v_i, v_i+1)`` are positive; None when the ring does not close."""
-        around = self._with((a, b))
+        around = self.containing((a, b))
         if len(around) < 3 or len(around) > _MAX_RING:
             return None
         if len({int(self.volume[t]) for t in around}) != 1:
@@ -328,7 +330,7 @@ class Improver:
         if len(ring) != len(around):
             return None
         # the orientation from the best-shaped element (a flat one has no sign to trust)
-        turns = self._q(*[(a, b, ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))])
+        turns = self.sicn_of(*[(a, b, ring[i], ring[(i + 1) % len(ring)]) for i in range(len(ring))])
         if turns[int(np.argmax(np.abs(turns)))] < 0:
             ring.reverse()
         return around, ring
@@ -370,7 +372,7 @@ class Improver:
                            and ring[y] in joined[ring[x]]
                            for x, y in ((i, k), (k, j), (i, j))):
                         continue
-                    qa, qb = self._q((vi, vj, vk, a), (vi, vk, vj, b))
+                    qa, qb = self.sicn_of((vi, vj, vk, a), (vi, vk, vj, b))
                     low = min(low, qa, qb)
                     if low > top:
                         top, pick = low, k
@@ -389,12 +391,12 @@ class Improver:
             vi, vk, vj = ring[i], ring[k], ring[j]
             new += [(vi, vj, vk, a), (vi, vk, vj, b)]
             stack += [(i, k), (k, j)]
-        quality = self._q(*new)
+        quality = self.sicn_of(*new)
         return float(quality.min()), new, quality.tolist()
 
     def _flip23(self, t: int, face: tuple[int, ...]) -> tuple[float, list, list, list] | None:
         """Elements ``t`` and its neighbour across ``face`` as three around their apexes."""
-        others = [u for u in self._with(face) if u != t]
+        others = [u for u in self.containing(face) if u != t]
         if len(others) != 1 or self.volume[others[0]] != self.volume[t]:
             return None
         u = others[0]
@@ -403,11 +405,11 @@ class Improver:
         if self._connected(p, q):
             return None
         f0, f1, f2 = face
-        sides = self._q((f0, f1, f2, p), (f0, f1, f2, q))  # opposite signs; trust the larger
+        sides = self.sicn_of((f0, f1, f2, p), (f0, f1, f2, q))  # opposite signs; trust the larger
         if (sides[0] if abs(sides[0]) >= abs(sides[1]) else -sides[1]) < 0:
             f1, f2 = f2, f1
         new = [(f0, f1, q, p), (f1, f2, q, p), (f2, f0, q, p)]
-        quality = self._q(*new)
+        quality = self.sicn_of(*new)
         if quality.min() <= 0:
             return None
         return float(quality.min()), [t, u], new, quality.tolist()
@@ -422,7 +424,7 @@ class Improver:
                 nodes = tuple(int(tet[k]) for k in face)
                 if self._on_boundary(nodes):
                     continue
-                for u in self._with(nodes):
+                for u in self.containing(nodes):
                     if u not in cavity and u not in found and self.volume[u] == volume:
                         found.append(u)
         return found
@@ -474,7 +476,7 @@ class Improver:
         self.slide = np.append(self.slide, -1)
         self.added.append((node, int(self.volume[cavity[0]])))
         tets = np.where(tets < 0, node, tets)
-        self._replace(cavity, [(int(w), int(x), int(y), int(z)) for w, x, y, z in tets],
+        self.replace(cavity, [(int(w), int(x), int(y), int(z)) for w, x, y, z in tets],
                       sicn(self.points[tets]).tolist())
         self.stats["nodes_inserted"] += 1
 
@@ -529,7 +531,7 @@ class Improver:
                 return True
         if gain is not None:
             kind, (_, old, new, quality) = gain
-            self._replace(old, new, quality)
+            self.replace(old, new, quality)
             self.stats[kind] += 1
             return True
         return any([self._smooth(v) for v in tet if self.free[v] or self.slide[v] >= 0])
