@@ -31,6 +31,7 @@ from rvegen.mesh.geometry import (
 )
 from rvegen.mesh.improve import improve_gmsh_mesh
 from rvegen.mesh.poles import cuts
+from rvegen.mesh.refine import MOST_SPOTS, SHRINK, add_spot_fields, spots_below
 from rvegen.mesh.session import gmsh_session
 from rvegen.mesh.sizing import (
     GAP_QUALITY_LENS,
@@ -77,13 +78,15 @@ def _options(gmsh: Any, spec: MeshSpec, size: float, r_min: float) -> None:
     gmsh.option.setNumber("Mesh.ElementOrder", 1)
 
 
-def _quality(gmsh: Any, tags: np.ndarray) -> dict[str, dict[str, float]]:
-    out = {}
-    for name in ("minSICN",):
-        q = np.asarray(gmsh.model.mesh.getElementQualities(tags, name))
-        out[name] = {"min": float(q.min()), "p1": float(np.percentile(q, 1)),
-                     "median": float(np.median(q)), "below_0.1": int(np.sum(q < 0.1))}
-    return out
+def _quality(gmsh: Any, tags: np.ndarray, floor: float = 0.1
+             ) -> tuple[dict[str, dict[str, float]], np.ndarray]:
+    """gmsh's SICN of the elements: min, 1st percentile, median, counts below 0.1 and below
+    ``floor``; and the values."""
+    q = np.asarray(gmsh.model.mesh.getElementQualities(tags, "minSICN"))
+    out = {"minSICN": {"min": float(q.min()), "p1": float(np.percentile(q, 1)),
+                       "median": float(np.median(q)), "below_0.1": int(np.sum(q < 0.1)),
+                       "below_floor": int(np.sum(q < floor))}}
+    return out, q
 
 
 def scaled_jacobian(extracted: Extracted) -> dict[str, float]:
@@ -257,6 +260,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
     if feature:
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(feature_size,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
+    background: int | None = None  # the size field gmsh meshes with, if any
     refine = spec.contacts is not None and spec.contact_refinement < 1.0
     if refine or spec.contacts == "gap":
         # by default on gap beds, elements no wider than 16 x the matrix lens across each
@@ -264,15 +268,16 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         # (without, a 19-sphere bed had 30 % fewer elements and its particles' volume
         # error grew 0.064 -> 0.075)
         lens, extend = (LENS_FACTOR, False) if refine else (GAP_QUALITY_LENS, True)
-        finest = contact_fields(gmsh, prepared, spec.contacts, size,
-                                spec.contact_refinement if refine else 1.0, extra_fields,
-                                lens=lens, extend=extend)
+        finest, background = contact_fields(gmsh, prepared, spec.contacts, size,
+                                            spec.contact_refinement if refine else 1.0,
+                                            extra_fields, lens=lens, extend=extend)
         gmsh.option.setNumber("Mesh.MeshSizeMin", min(finest, size * spec.min_size_ratio,
                                                       gmsh.option.getNumber("Mesh.MeshSizeMin")))
     elif extra_fields:
-        install_background(gmsh, extra_fields)
+        background = install_background(gmsh, extra_fields)
     crashes: list[dict[str, Any]] = []
     skip_optimizer: list[bool] = []
+    spotted: list[int] = []  # the refinement rounds' spots (_refined): sizes in the volumes too
 
     def stages(stage: Callable[[str], None]) -> tuple[Any, ...]:
         """Every meshing stage, in the child of :func:`in_child`: what the parent needs."""
@@ -283,7 +288,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         for name, call in (("mesh_2d", lambda: _generate_surfaces(gmsh, times)),
                            ("convex_surfaces",
                             lambda: flipped.update(convex_surfaces(gmsh, model, prepared))),
-                           ("mesh_3d", lambda: _generate_volumes(gmsh, prepared)),
+                           ("mesh_3d", lambda: _generate_volumes(gmsh, prepared, bool(spotted))),
                            ("optimize", lambda: _optimize(gmsh, spec, bool(skip_optimizer))),
                            ("improve", lambda: improved.update(
                                improve_gmsh_mesh(gmsh, spec.quality_floor)
@@ -301,28 +306,20 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         times["extract"] = time.perf_counter() - clock
         clock = time.perf_counter()
         stage("quality")
-        quality = _quality(gmsh, extracted.volume_tags)
+        quality, sicn_values = _quality(gmsh, extracted.volume_tags, spec.quality_floor)
         quality["scaled_jacobian"] = scaled_jacobian(extracted)
+        spots = spots_below(extracted.points, extracted.volume_cells[:, :4], sicn_values,
+                            spec.quality_floor)
         times["quality"] = time.perf_counter() - clock
-        return extracted, msh, quality, sum(swept), flipped, improved, times
+        return extracted, msh, quality, sum(swept), flipped, improved, times, spots
 
-    while True:
-        try:
-            (extracted, msh, quality, swept, flipped, improved, times), forked = in_child(
-                stages, progress, spec.threads)
-            break
-        except CrashError as crash:
-            used = _algorithm(gmsh, crash.stage)
-            instead = _after_crash(gmsh, crash.stage, crashes, skip_optimizer)
-            crashes.append({"stage": crash.stage, "algorithm": used, "status": crash.status,
-                            "said": crash.said, "retried_with": instead})
-            if instead is None:
-                tried = "; ".join(f"{c['stage']}: {c['status']}" for c in crashes[:-1])
-                raise RuntimeError(f"{crash}{f' (before it: {tried})' if tried else ''}; no "
-                                   "other algorithm is left to try for that stage") from crash
-            progress(f"{crash}; trying again with {instead}")
+    outcome, forked = _run_guarded(gmsh, stages, progress, spec, crashes, skip_optimizer)
+    outcome, refined = _refined(gmsh, stages, progress, spec, prepared, crashes,
+                                skip_optimizer, background, outcome, spotted)
+    extracted, msh, quality, swept, flipped, improved, times, _ = outcome
     timings.update(times)
     timings["fork"] = forked
+    timings["refinement"] = refined.pop("seconds")
     result = MeshResult(extracted, prepared, model, spec, names, msh=msh)
     result.report.update(_volume_report(prepared, model, phase_of_volume, spec, size, r_min,
                                         swept))
@@ -335,10 +332,70 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
                           "quality": quality, "effects": prepared.report,
                           "surface_flips": flipped.get("flips", 0),
                           "improvement": improved, "small_features": feature_report,
+                          "refinement": refined,
                           "n_solids_with_images": model.n_images,
                           "matrix_pockets": model.matrix_pockets,
                           "crashes": crashes})
     return result
+
+
+def _run_guarded(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any, ...]],
+                 progress: Callable[[str], None], spec: MeshSpec, crashes: list[dict[str, Any]],
+                 skip_optimizer: list[bool]) -> tuple[tuple[Any, ...], float]:
+    """The meshing stages in a child process, each crash retried (:func:`_after_crash`)."""
+    while True:
+        try:
+            return in_child(stages, progress, spec.threads)
+        except CrashError as crash:
+            used = _algorithm(gmsh, crash.stage)
+            instead = _after_crash(gmsh, crash.stage, crashes, skip_optimizer)
+            crashes.append({"stage": crash.stage, "algorithm": used, "status": crash.status,
+                            "said": crash.said, "retried_with": instead})
+            if instead is None:
+                tried = "; ".join(f"{c['stage']}: {c['status']}" for c in crashes[:-1])
+                raise RuntimeError(f"{crash}{f' (before it: {tried})' if tried else ''}; no "
+                                   "other algorithm is left to try for that stage") from crash
+            progress(f"{crash}; trying again with {instead}")
+
+
+def _refined(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any, ...]],
+             progress: Callable[[str], None], spec: MeshSpec, prepared: Prepared,
+             crashes: list[dict[str, Any]], skip_optimizer: list[bool], background: int | None,
+             outcome: tuple[Any, ...], spotted: list[int]
+             ) -> tuple[tuple[Any, ...], dict[str, Any]]:
+    """The mesh meshed again, finer where it left elements below the floor (``refine.py``).
+
+    Not where point contacts are left as they are: the flat elements there are the
+    contact's, and no size removes them. Returns the best mesh and what was done.
+    """
+    clock = time.perf_counter()
+    below = [int(outcome[2]["minSICN"]["below_floor"])]
+    report: dict[str, Any] = {"spots": [], "below_floor": below, "kept": 0}
+    touching = spec.contacts is None and len(prepared.contact_pairs) > 0
+    best = outcome
+    for round_ in range(spec.refine_rounds if spec.quality_floor > 0 and not touching else 0):
+        centres, edges = outcome[7]
+        if not len(centres) or len(centres) > MOST_SPOTS:
+            break
+        report["spots"].append(len(centres))
+        spotted.append(len(centres))
+        progress(f"{below[-1]} element(s) below SICN {spec.quality_floor:g} at {len(centres)} "
+                 "place(s): meshing again, finer there")
+        # a place left after a round is one its sizes did not reach: finer each round
+        background, finest = add_spot_fields(gmsh, background, centres, edges, prepared.box,
+                                             prepared.bodies.periodic, SHRINK ** (round_ + 1))
+        gmsh.option.setNumber("Mesh.MeshSizeMin",
+                              min(finest, gmsh.option.getNumber("Mesh.MeshSizeMin")))
+        outcome, _ = _run_guarded(gmsh, stages, progress, spec, crashes, skip_optimizer)
+        quality = outcome[2]["minSICN"]
+        below.append(int(quality["below_floor"]))
+        if (below[-1], -quality["min"]) < (below[report["kept"]], -best[2]["minSICN"]["min"]):
+            best, report["kept"] = outcome, len(below) - 1
+        if not below[-1] or 2 * below[-1] > below[-2]:
+            break  # met, or a round that did not halve them (a 5:1 bed's small spheres at
+            # h = r: 34 -> 31, then 288) will not be helped by another
+    report["seconds"] = time.perf_counter() - clock
+    return best, report
 
 
 #: what a stage that crashed gmsh is run with next: 3-D and 2-D algorithms in turn
@@ -586,7 +643,7 @@ def _retry_empty_surfaces(gmsh: Any, fallback: dict[int, int]) -> bool:
 _EXTEND_INTO_VOLUMES = (1.0, 2.0, -3.0)
 
 
-def _generate_volumes(gmsh: Any, prepared: Prepared) -> None:
+def _generate_volumes(gmsh: Any, prepared: Prepared, spotted: bool = False) -> None:
     """The volume mesh, its sizes extended from the surface mesh.
 
     The fields of the small features and of the gaps sit at curves, vertices and
@@ -598,10 +655,11 @@ def _generate_volumes(gmsh: Any, prepared: Prepared) -> None:
     without the background field: 654 spheres with necks, 11.6 s -> 5.9 s for
     1,057,262 -> 1,057,109 elements and the same worst element; with gaps 7.3 s
     -> 5.2 s for 466,125 -> 466,150 elements, the same worst element
-    (docs/meshing_benchmarks.md).
+    (docs/meshing_benchmarks.md). Once refinement has put spots in the field
+    (``refine.py``), the volumes are sized by it too: a spot may lie off the surfaces.
     """
     extends = gmsh.option.getNumber("Mesh.MeshSizeExtendFromBoundary") in _EXTEND_INTO_VOLUMES
-    if extends and not prepared.shells:
+    if extends and not prepared.shells and not spotted:
         gmsh.model.mesh.field.setAsBackgroundMesh(0)  # no field has tag 0: none
     gmsh.model.mesh.generate(3)
 

@@ -269,8 +269,8 @@ def interphase_fields(gmsh: Any, shell_volumes: list[int], thickness: float,
     return [constant], finest
 
 
-def install_background(gmsh: Any, fields: list[int]) -> None:
-    """Make the smallest of ``fields`` the background size."""
+def install_background(gmsh: Any, fields: list[int]) -> int:
+    """Make the smallest of ``fields`` the background size; returns the background field."""
     field = gmsh.model.mesh.field
     if len(fields) == 1:
         background = fields[0]
@@ -278,12 +278,14 @@ def install_background(gmsh: Any, fields: list[int]) -> None:
         background = field.add("Min")
         field.setNumbers(background, "FieldsList", fields)
     field.setAsBackgroundMesh(background)
+    return background
 
 
 def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: float,
                    factor: float = 1.0, extra: list[int] | None = None,
-                   lens: float = LENS_FACTOR, extend: bool = False) -> float:
-    """Install the size fields of the scene's contact effect; returns the smallest size set.
+                   lens: float = LENS_FACTOR, extend: bool = False) -> tuple[float, int | None]:
+    """Install the size fields of the scene's contact effect; returns the smallest size set
+    and the background field (None when there is none).
 
     ``factor`` (``mesh.contact_refinement``) scales the sizes at the contacts;
     ``lens`` is the multiple of a gap's lens thickness that elements follow;
@@ -295,13 +297,13 @@ def contact_fields(gmsh: Any, prepared: Prepared, contacts: str | None, size: fl
     elif contacts == "gap":
         fields, finest = _gap_fields(gmsh, prepared, size, factor, lens)
     else:
-        return size
+        return size, None
     fields = fields + list(extra or [])
     if not fields:
-        return size
-    install_background(gmsh, fields)
+        return size, None
+    background = install_background(gmsh, fields)
     if not extend:
         # sizes come from the fields; extended from the curves across a surface they
         # would spread a neck rim's size over every sphere it bounds
         gmsh.option.setNumber("Mesh.MeshSizeExtendFromBoundary", 0)
-    return finest
+    return finest, background

@@ -65,6 +65,9 @@ class MeshSpec:
     quality_floor
         After gmsh's optimiser, elements below this SICN are improved by local
         operations (``rvegen/mesh/improve.py``); 0 turns that off.
+    refine_rounds
+        Where elements stay below the floor, the model is meshed again up to this many
+        times, finer at those places (``rvegen/mesh/refine.py``); 0 turns that off.
     interphase
         ``None`` (no interphase), one shell thickness for every population, or
         ``((name, thickness), ...)`` per population name (the others get none).
@@ -87,6 +90,7 @@ class MeshSpec:
     face_tolerance: float = 0.02
     interphase: float | tuple[tuple[str, float], ...] | None = None
     quality_floor: float = 0.1
+    refine_rounds: int = 2
 
     def interphase_thickness(self, names: list[str]) -> list[float]:
         """The shell thickness of each population (0: none), in the order of ``names``.
@@ -173,6 +177,7 @@ def parse_mesh(data: Any, path: str = "mesh") -> MeshSpec:
         face_tolerance=table.number("face_tolerance", 0.02, minimum=0.0),
         interphase=interphase,
         quality_floor=_quality_floor(table),
+        refine_rounds=table.integer("refine_rounds", 2, minimum=0),
     )
     table.finish()
     return spec

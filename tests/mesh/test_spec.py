@@ -13,6 +13,7 @@ def test_defaults_and_element_size():
     assert spec == MeshSpec()
     assert spec.element_size(2.0) == 1.0
     assert parse_mesh({"size": 0.3}).element_size(2.0) == 0.3
+    assert spec.refine_rounds == 2 and parse_mesh({"refine_rounds": 0}).refine_rounds == 0
 
 
 @pytest.mark.parametrize("table,entry", [
@@ -26,6 +27,8 @@ def test_defaults_and_element_size():
     ({"algorithm": "tetgen"}, "mesh.algorithm"),
     ({"surface_algorithm": "frontal"}, "mesh.surface_algorithm"),
     ({"threads": 0}, "mesh.threads"),
+    ({"refine_rounds": -1}, "mesh.refine_rounds"),
+    ({"refine_rounds": 1.5}, "mesh.refine_rounds"),
     ({"sise": 0.3}, "mesh.sise"),
     ({"contacts": "neck", "optimizer": "netgen"}, "mesh.optimizer"),
 ])
