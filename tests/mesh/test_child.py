@@ -73,10 +73,10 @@ def _abort_under(monkeypatch, algorithm: int) -> None:
     """gmsh's 3-D mesher dies whenever it runs with ``algorithm`` (10: HXT)."""
     real = mesher._generate_volumes
 
-    def crashing(gmsh, prepared):
+    def crashing(gmsh, prepared, *args):
         if int(gmsh.option.getNumber("Mesh.Algorithm3D")) == algorithm:
             _die(b"double free or corruption (out)\n")
-        real(gmsh, prepared)
+        real(gmsh, prepared, *args)
 
     monkeypatch.setattr(mesher, "_generate_volumes", crashing)
 
@@ -102,9 +102,9 @@ def test_a_crash_in_hxt_is_meshed_again_with_delaunay_and_certifies(monkeypatch,
 def test_a_crash_with_every_algorithm_is_a_stage_error_naming_both(monkeypatch, capfd):
     real = mesher._generate_volumes
 
-    def always(gmsh, prepared):
+    def always(gmsh, prepared, *args):
         _die(b"Segmentation fault in a test\n")
-        real(gmsh, prepared)
+        real(gmsh, prepared, *args)
 
     monkeypatch.setattr(mesher, "_generate_volumes", always)
     with pytest.raises(StageError) as info:
