@@ -440,6 +440,7 @@ def test_sphere_surfaces_are_flipped_convex_and_no_flat_matrix_element_fills_a_d
         return generate(gmsh, timings, *args)
 
     monkeypatch.setattr(mesher, "_generate_surfaces", spy)
+    monkeypatch.setenv("RVEGEN_MESH_IN_PROCESS", "1")  # the spy hears the parent's gmsh
     from rvegen.pipeline import pack
     from rvegen.scene import parse_scene
 
