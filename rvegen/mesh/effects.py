@@ -79,6 +79,8 @@ class Prepared:
     report: dict[str, object] = field(default_factory=dict)
     #: the interphase shell of each inclusion that has one (``mesh.interphase``), by body row
     shells: dict[int, Shell] = field(default_factory=dict)
+    #: the periodic-window attempt this layout is for (0 first; ``prepare``)
+    attempt: int = 0
 
 
 def _contact_pairs(packing: Packing, tolerance: float) -> tuple[NDArray[np.int64], NDArray]:
@@ -736,7 +738,7 @@ def prepare(packing: Packing, spec: MeshSpec, attempt: int = 0) -> Prepared:
         _refuse_touching_shells(bodies, pairs, spec, set(shells))
         interphase["volumes"] = shell_report(bodies, shells)
         report["interphase"] = interphase
-    return Prepared(bodies, box, necks, floor_discs, pairs, report, shells)
+    return Prepared(bodies, box, necks, floor_discs, pairs, report, shells, attempt)
 
 
 def _refuse_touching_shells(bodies: Packing, pairs: NDArray[np.int64], spec: MeshSpec,

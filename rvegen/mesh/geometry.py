@@ -101,7 +101,7 @@ def _solid(occ: Any, kind: int, center, rotation, dims, frame=None) -> int:
             tag = occ.addCylinder(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom)
         else:
             tag = occ.addCone(0.0, 0.0, -0.5 * height, 0.0, 0.0, height, r_bottom, r_top)
-        _rotate(occ, tag, rotation)
+        _rotate(occ, tag, np.asarray(rotation) @ frame)  # the frame turns it about its axis
     else:
         raise ValueError(f"unknown particle kind {kind}")
     occ.translate([(3, tag)], *c)

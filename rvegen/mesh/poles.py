@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rvegen.mesh.effects import Prepared
-from rvegen.packing import SPHERE
+from rvegen.packing import SPHERE, TRUNCATED_CONE
 from rvegen.shapes import bounding_radius
 
 __all__ = ["cuts", "pole_frames"]
@@ -120,6 +120,13 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
     # (a segmentation fault after recovering its edges); elsewhere the rule of 0.4 stays
     necked = {n.first for n in prepared.necks} | {n.second for n in prepared.necks}
     for k in range(bodies.n):
+        if bodies.kind[k] == TRUNCATED_CONE and planes[k] and prepared.attempt > 0:
+            # a retry only: turned so on every attempt, the cones of 15 of 53 cone and
+            # mixture scenes of the study met worse elements (seed 156: SICN 0.165 -> 0.046)
+            frames[k] = _cone_frame(bodies.center[k], bodies.rotation[k], planes[k])
+            turned = prepared.report.setdefault("cones_turned", [])
+            if isinstance(turned, list) and not np.allclose(frames[k], np.eye(3)):
+                turned.append(k)
         if bodies.kind[k] != SPHERE or not (planes[k] or points[k]):
             continue
         stretch = bodies.rotation[k] @ np.diag(bodies.dims[k])  # unit sphere -> body
@@ -141,6 +148,29 @@ def pole_frames(prepared: Prepared) -> NDArray[np.float64]:
             score = _clearance((centre + seams @ stretch.T)[:, None, :], planes[k], points[k])
         frames[k] = _frame(pole, seams[int(np.argmax(score))])
     return frames
+
+
+def _cone_frame(centre: NDArray, rotation: NDArray, planes: list[tuple[NDArray, float]]
+                ) -> NDArray[np.float64]:
+    """A turn of a cone about its own axis that puts its seam across the nearest cut plane.
+
+    OpenCASCADE parametrises a cone's side from a seam line at its local +x. Where a box
+    plane cuts the side along an arc clear of the seam, the fragment split that arc at
+    its vertex on one side of the periodic box and not on the other (seed 293 of the
+    robustness study, a truncated cone of 8 across the x faces: "Different number of
+    points (20 vs 19) for periodic correspondence", for every periodic window tried).
+    With the seam on the generator that reaches deepest across the plane, the plane's
+    arc meets the seam and both sides split there alike: seed 293 meshes (SICN 0.174).
+    The mesher turns cones so only when it retries a periodic window (``pole_frames``).
+    """
+    normal, offset = min(planes, key=lambda plane: abs(float(plane[0] @ centre) - plane[1]))
+    across = np.sign(offset - float(normal @ centre)) or 1.0  # towards the plane
+    local = np.asarray(rotation).T @ (across * np.asarray(normal))
+    if np.hypot(local[0], local[1]) < 1e-9:  # the plane is square to the axis: no seam is nearer
+        return np.eye(3)
+    angle = float(np.arctan2(local[1], local[0]))
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 #: seam meridians tried per sphere, evenly about its pole

@@ -75,3 +75,24 @@ def test_no_seam_grazes_a_neck_rim(seed: int) -> None:
             worst = min(worst, float(np.degrees(np.arccos(min(cosine, 1.0)))))
     # (under the earlier rule a seam of each seed came within 0.03 degrees of tangent)
     assert worst >= 10.0, (checked, worst)
+
+
+def test_a_cones_seam_is_turned_across_its_nearest_cut_plane():
+    """The generator at the cone's local +x (OpenCASCADE's seam) after the turn is the one
+    reaching deepest across the nearest plane; the cone's axis stays where it was."""
+    from scipy.spatial.transform import Rotation
+
+    from rvegen.mesh.poles import _cone_frame
+
+    rotation = Rotation.from_euler("xyz", [0.7, -0.4, 1.9]).as_matrix()
+    centre = np.array([0.55, 1.24, 1.42])
+    planes = [(np.array([1.0, 0.0, 0.0]), 0.126), (np.array([0.0, 1.0, 0.0]), 3.43)]
+    frame = _cone_frame(centre, rotation, planes)
+    assert np.allclose(frame @ [0, 0, 1.0], [0, 0, 1.0])  # a turn about the axis
+    seam = rotation @ frame @ np.array([1.0, 0.0, 0.0])
+    axis = rotation[:, 2]
+    towards = np.array([-1.0, 0.0, 0.0])  # the x plane is the nearer, below the centre
+    deepest = towards - (towards @ axis) * axis
+    assert np.allclose(seam, deepest / np.linalg.norm(deepest))
+    square = _cone_frame(centre, np.eye(3), [(np.array([0.0, 0.0, 1.0]), 1.0)])
+    assert np.allclose(square, np.eye(3))  # a plane square to the axis: no turn

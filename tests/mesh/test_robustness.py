@@ -39,6 +39,9 @@ FIXED = {
          "elements ('HXT 3D mesh failed')",
     298: "optimised, no gap: spheroids 1.6e-7 apart, within OpenCASCADE's tolerance, "
          "fragmented into faces both claimed ('Found two overlapping facets')",
+    293: "truncated cones periodic in x, y and z (0.4): a box plane's arc on a cone split at "
+         "its vertex on one side only ('Different number of points (20 vs 19) for periodic "
+         "correspondence'), in every periodic window tried",
 }
 #: seed -> the category it covers (scenes that passed in 0.3 too, so no regression). The
 #: whole study (pipelines/robustness.py, docs/robustness.md) covers every category at
