@@ -371,7 +371,9 @@ def _refined(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any, ...
     clock = time.perf_counter()
     below = [int(outcome[2]["minSICN"]["below_floor"])]
     report: dict[str, Any] = {"spots": [], "below_floor": below, "kept": 0}
-    touching = spec.contacts is None and len(prepared.contact_pairs) > 0
+    # (for other bodies than spheres the pairs are candidates within reach, not contacts)
+    touching = (spec.contacts is None and prepared.bodies.is_spheres
+                and len(prepared.contact_pairs) > 0)
     best = outcome
     for round_ in range(spec.refine_rounds if spec.quality_floor > 0 and not touching else 0):
         centres, edges = outcome[7]

@@ -101,3 +101,25 @@ def test_no_round_without_a_floor_or_where_point_contacts_are_left_as_they_are(s
     touching = mesh_packing(small_bed, MeshSpec(formats=("vtu",)))  # contacts left as they are
     assert touching.report["refinement"]["spots"] == []
     assert touching.report["quality"]["minSICN"]["below_floor"] > 0  # the contacts' own
+
+
+def test_bodies_other_than_spheres_are_refined_too():
+    """For spheroids and cones the mesher's pairs are candidates within reach, not contacts:
+    they do not stop the rounds. Seed 279 of the robustness study (the optimiser's packing
+    of 6 bodies with a gap of 0.1): 3 elements below 0.1 (SICN 0.0013), none after one round."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "pipelines"))
+    import robustness
+
+    from rvegen.mesh.spec import parse_mesh
+
+    drawn = robustness.scene(279)
+    packing, _ = robustness._packing_of(drawn)
+    assert not packing.is_spheres
+    result = mesh_packing(packing, parse_mesh((drawn.get("scene") or drawn)["mesh"]))
+    below = result.report["refinement"]["below_floor"]
+    assert below[0] > 0 and result.report["refinement"]["spots"]
+    assert result.report["quality"]["minSICN"]["below_floor"] == min(below) < below[0]
+    _certified(result)
