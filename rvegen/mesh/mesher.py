@@ -371,9 +371,12 @@ def _refined(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any, ...
     clock = time.perf_counter()
     below = [int(outcome[2]["minSICN"]["below_floor"])]
     report: dict[str, Any] = {"spots": [], "below_floor": below, "kept": 0}
-    # (for other bodies than spheres the pairs are candidates within reach, not contacts)
-    touching = (spec.contacts is None and prepared.bodies.is_spheres
-                and len(prepared.contact_pairs) > 0)
+    # (for other bodies than spheres the pairs are candidates within reach, not contacts: those
+    # that nearly touch are the ones opened by 1e-5; the optimiser's packings without a gap
+    # have them, and a round there cost 4-20 x the first mesh for nothing)
+    touching = spec.contacts is None and (
+        bool(prepared.report.get("shrunk_for_contacts")) if not prepared.bodies.is_spheres
+        else len(prepared.contact_pairs) > 0)
     best = outcome
     for round_ in range(spec.refine_rounds if spec.quality_floor > 0 and not touching else 0):
         centres, edges = outcome[7]
