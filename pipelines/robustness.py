@@ -603,7 +603,18 @@ def write_page(rows: list[dict[str, Any]], before: list[dict[str, Any]] | None) 
              "widening or the centre nodes alone avoided it: it is HXT's, set off by this one "
              "surface mesh. The meshing stages now run in a forked child; when it dies, the "
              "stage that crashed is run again with its other algorithm (here Delaunay), and "
-             "mesh.json lists the crash (`crashes`; docs/meshing.md).", ""]
+             "mesh.json lists the crash (`crashes`; docs/meshing.md). Seeds 185 and 264 (bi5 "
+             "beds, contacts none) crashed HXT too, and are redone the same way.",
+             "- **Elements the improvement cannot lift.** What is left below the floor is held "
+             "by the surface mesh (seed 227: two nodes 0.002 apart where a sphere's circle on "
+             "the top face crosses a periodic box edge). The places get gmsh Ball fields and "
+             "the model is meshed again, up to two rounds, the best mesh kept "
+             "(`rvegen/mesh/refine.py`, `refinement` in mesh.json): on 17 beds that missed "
+             "SICN 0.1, 94 elements below it became 5.",
+             "- **A cone's plane arc split on one side only** (seed 293, 8 cones periodic in x, "
+             "y and z: \"Different number of points (20 vs 19) for periodic correspondence\" "
+             "in every window). A retried window turns each cut cone about its axis, its seam "
+             "across the nearest plane (`cones_turned`).", ""]
     if failures:
         lines += ["### Failures", "", "| seed | scene | status | cause |", "|---|---|---|---|"]
         lines += [f"| {r['seed']} | {r['label']} | {r['status']} | {r.get('cause', '')[:300]} |"
