@@ -274,7 +274,11 @@ def write_markdown(data: dict) -> Path:
               f"it to {comp['ratio_with_quality']:.2f}, and the independent certificate "
               f"({comp.get('certificate_seconds', float('nan')):.2f} s) to "
               f"{comp.get('ratio_with_certificate', float('nan')):.2f} (target 1.3); "
-              f"writing VTU takes a further {runs[0]['export_seconds']:.2f} s.", "",
+              f"writing VTU takes a further {runs[0]['export_seconds']:.2f} s. Both rvegen "
+              "rows mesh in a forked child process, so that a crash inside gmsh is caught "
+              "and the stage retried (docs/meshing.md, \"When meshing fails\"): that costs "
+              f"{float(np.median([r['timings'].get('fork', 0.0) for r in runs])):.2f} s here "
+              "(`timings.fork`: the fork, handing the mesh back, the child's exit).", "",
               "## Scaling with the number of particles", "",
               "Drop-and-roll monosize beds (r = 1, height as given), `contacts = \"gap\"` (2 %) "
               "or `\"neck\"` (neck radius 0.1 r), h = r/2, HXT, each in a fresh process; "
