@@ -98,7 +98,9 @@ def test_rounds_that_make_it_worse_are_dropped_and_the_first_mesh_kept(monkeypat
 def test_no_round_without_a_floor_or_where_point_contacts_are_left_as_they_are(small_bed):
     plain = mesh_packing(_cell(), MeshSpec(size=0.12, quality_floor=0.0, formats=("vtu",)))
     assert plain.report["refinement"]["spots"] == []
-    touching = mesh_packing(small_bed, MeshSpec(formats=("vtu",)))  # contacts left as they are
+    from .test_mesher import _bed_mesh  # the same mesh test_mesher makes, made once
+
+    touching = _bed_mesh(small_bed, None)  # contacts left as they are
     assert touching.report["refinement"]["spots"] == []
     assert touching.report["quality"]["minSICN"]["below_floor"] > 0  # the contacts' own
 
