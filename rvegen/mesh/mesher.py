@@ -277,7 +277,7 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         background = install_background(gmsh, extra_fields)
     crashes: list[dict[str, Any]] = []
     skip_optimizer: list[bool] = []
-    spotted: list[int] = []  # the refinement rounds' spots (_refined): sizes in the volumes too
+    spotted: list[int] = []  # places per refinement round (_refined): sizes in the volumes too
 
     def stages(stage: Callable[[str], None]) -> tuple[Any, ...]:
         """Every meshing stage, in the child of :func:`in_child`: what the parent needs."""
@@ -308,8 +308,11 @@ def _mesh_model(gmsh: Any, model: Model, prepared: Prepared, spec: MeshSpec, siz
         stage("quality")
         quality, sicn_values = _quality(gmsh, extracted.volume_tags, spec.quality_floor)
         quality["scaled_jacobian"] = scaled_jacobian(extracted)
-        spots = spots_below(extracted.points, extracted.volume_cells[:, :4], sicn_values,
-                            spec.quality_floor)
+        # the places only where a round may use them (a bed with point contacts has
+        # thousands of elements below the floor, and no round)
+        spots = (spots_below(extracted.points, extracted.volume_cells[:, :4], sicn_values,
+                             spec.quality_floor, MOST_SPOTS + 1)
+                 if _may_refine(spec, prepared) else (np.zeros((0, 3)), np.zeros(0)))
         times["quality"] = time.perf_counter() - clock
         return extracted, msh, quality, sum(swept), flipped, improved, times, spots
 
@@ -358,6 +361,17 @@ def _run_guarded(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any,
             progress(f"{crash}; trying again with {instead}")
 
 
+def _may_refine(spec: MeshSpec, prepared: Prepared) -> bool:
+    """Whether a refinement round may run: a floor, rounds, and no point contacts left as they
+    are (for other bodies than spheres the pairs are candidates within reach, not contacts:
+    those that nearly touch are the ones opened by 1e-5; the optimiser's packings without a
+    gap have them, and a round there cost 4-20 x the first mesh for nothing)."""
+    touching = spec.contacts is None and (
+        bool(prepared.report.get("shrunk_for_contacts")) if not prepared.bodies.is_spheres
+        else len(prepared.contact_pairs) > 0)
+    return spec.quality_floor > 0 and spec.refine_rounds > 0 and not touching
+
+
 def _refined(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any, ...]],
              progress: Callable[[str], None], spec: MeshSpec, prepared: Prepared,
              crashes: list[dict[str, Any]], skip_optimizer: list[bool], background: int | None,
@@ -370,19 +384,12 @@ def _refined(gmsh: Any, stages: Callable[[Callable[[str], None]], tuple[Any, ...
     """
     clock = time.perf_counter()
     below = [int(outcome[2]["minSICN"]["below_floor"])]
-    report: dict[str, Any] = {"spots": [], "below_floor": below, "kept": 0}
-    # (for other bodies than spheres the pairs are candidates within reach, not contacts: those
-    # that nearly touch are the ones opened by 1e-5; the optimiser's packings without a gap
-    # have them, and a round there cost 4-20 x the first mesh for nothing)
-    touching = spec.contacts is None and (
-        bool(prepared.report.get("shrunk_for_contacts")) if not prepared.bodies.is_spheres
-        else len(prepared.contact_pairs) > 0)
+    report: dict[str, Any] = {"spots": spotted, "below_floor": below, "kept": 0}
     best = outcome
-    for round_ in range(spec.refine_rounds if spec.quality_floor > 0 and not touching else 0):
+    for round_ in range(spec.refine_rounds if _may_refine(spec, prepared) else 0):
         centres, edges = outcome[7]
         if not len(centres) or len(centres) > MOST_SPOTS:
             break
-        report["spots"].append(len(centres))
         spotted.append(len(centres))
         progress(f"{below[-1]} element(s) below SICN {spec.quality_floor:g} at {len(centres)} "
                  "place(s): meshing again, finer there")

@@ -31,13 +31,14 @@ MOST_SPOTS = 400
 
 
 def spots_below(points: NDArray[np.float64], corners: NDArray[np.int64],
-                quality: NDArray[np.float64], floor: float
+                quality: NDArray[np.float64], floor: float, most: int | None = None
                 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Centroids and longest edges of the elements below ``floor``, one per place.
 
     Elements whose centroids lie within one longest edge of a place already taken
     (the fan of flat elements about one short surface edge) are one place, the
-    smallest edge kept.
+    smallest edge kept. With ``most``, the search stops at that many places (more
+    than a round takes is the answer already).
     """
     bad = np.flatnonzero(quality < floor)
     if not len(bad):
@@ -54,6 +55,8 @@ def spots_below(points: NDArray[np.float64], corners: NDArray[np.int64],
             edges[m] = min(edges[m], edges[k])
             continue
         kept.append(int(k))
+        if most is not None and len(kept) >= most:
+            break
     return centres[kept], edges[kept]
 
 
